@@ -1,0 +1,292 @@
+"""Design configuration: one TOML file of defaults (configs/default.toml), user overrides on top.
+
+A user file names only what it changes. Every key is checked against the defaults; a bad value
+raises ConfigError naming the key and what is allowed.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+AXES = ("x", "y", "z", "yaw")
+AXIS_STATES = {"x": 4, "y": 4, "z": 2, "yaw": 2}
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "default.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range; the message names the key."""
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    mass: float          # kg
+    gravity: float       # m/s^2
+    inertia: tuple       # (Ixx, Iyy, Izz), kg m^2
+    k_F: float           # N per unit rotor command
+    k_M: float           # N m per unit rotor command
+    arm: float           # m
+    u_min: float         # rotor command limits
+    u_max: float
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    name: str
+    N: int               # number of inputs u_0..u_{N-1}
+    Q: tuple             # (n, n) state weight, row tuples
+    R: float             # input weight
+    state_min: tuple     # (n,) box on x_1..x_N, -inf for none
+    state_max: tuple
+    input_lo: float      # handout box of the subsystem input v
+    input_hi: float
+
+    @property
+    def Q_matrix(self) -> np.ndarray:
+        return np.array(self.Q, dtype=float)
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    poles: tuple         # poles of the augmented z observer error dynamics
+    d_max: float         # largest abs(d) the z target compensates
+
+
+@dataclass(frozen=True)
+class OsqpConfig:
+    rho: float
+    sigma: float
+    alpha: float
+    eps_abs: float
+    eps_rel: float
+    max_iter: int
+    check_termination: int
+    scaling: int
+    angle_margin: float  # rad, tightening of angle bounds inside the QP
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    max_abs_position: float
+    max_abs_velocity: float
+    max_abs_angle: float
+    max_abs_rate: float
+    max_abs_yaw: float
+    fallback_max_error: float
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    N: int
+    h: float
+    Q: float
+    R: float
+    solver: str
+    soft_angle_weight: float
+    soft_angle_limit: float
+
+
+@dataclass(frozen=True)
+class Config:
+    plant: PlantConfig
+    Ts: float
+    input_box: str
+    round_digits: int
+    axes: dict           # axis name -> AxisConfig, in AXES order
+    observer: ObserverConfig
+    osqp: OsqpConfig
+    limits: LimitsConfig
+    nmpc: NmpcConfig
+    effective: dict      # the merged TOML tree, for --show and the hash
+
+    @property
+    def hash(self) -> str:
+        """SHA-256 of the effective config (canonical JSON), first 16 hex digits."""
+        text = json.dumps(self.effective, sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _merge(base: dict, over: dict, path: str) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        name = f"{path}.{key}" if path else key
+        if key not in base:
+            allowed = ", ".join(sorted(base))
+            raise ConfigError(f"unknown key '{name}'; allowed here: {allowed}")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"'{name}' must be a table")
+            out[key] = _merge(base[key], value, name)
+        else:
+            out[key] = value
+    return out
+
+
+def _number(tree: dict, key: str, path: str, lo=-math.inf, hi=math.inf, lo_open=False,
+            integer=False) -> float:
+    name = f"{path}.{key}"
+    value = tree[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"'{name}' must be a number, got {value!r}")
+    if integer and int(value) != value:
+        raise ConfigError(f"'{name}' must be an integer, got {value!r}")
+    bad_lo = value <= lo if lo_open else value < lo
+    if math.isnan(value) or bad_lo or value > hi:
+        left = "(" if lo_open else "["
+        raise ConfigError(f"'{name}' = {value!r} is outside the allowed range {left}{lo}, {hi}]")
+    return int(value) if integer else float(value)
+
+
+def _vector(tree: dict, key: str, path: str, n: int) -> tuple:
+    name = f"{path}.{key}"
+    value = tree[key]
+    if not isinstance(value, list) or len(value) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ConfigError(f"'{name}' must be a list of {n} numbers, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def _axis(name: str, tree: dict) -> AxisConfig:
+    path = f"axes.{name}"
+    n = AXIS_STATES[name]
+    N = _number(tree, "N", path, lo=1, hi=500, integer=True)
+    q = tree["Q"]
+    if isinstance(q, list) and q and all(isinstance(r, list) for r in q):
+        Q = np.array(q, dtype=float)
+        if Q.shape != (n, n):
+            raise ConfigError(f"'{path}.Q' must be {n} numbers (diagonal) or {n}x{n}, got shape {Q.shape}")
+    else:
+        Q = np.diag(_vector(tree, "Q", path, n))
+    if not np.all(np.isfinite(Q)) or not np.allclose(Q, Q.T):
+        raise ConfigError(f"'{path}.Q' must be finite and symmetric")
+    if np.linalg.eigvalsh(Q).min() < -1e-12:
+        raise ConfigError(f"'{path}.Q' must be positive semidefinite (smallest eigenvalue "
+                          f"{np.linalg.eigvalsh(Q).min():.3g} < 0)")
+    R = _number(tree, "R", path, lo=0.0, lo_open=True)
+    state_min = _vector(tree, "state_min", path, n)
+    state_max = _vector(tree, "state_max", path, n)
+    for i, (lo, hi) in enumerate(zip(state_min, state_max)):
+        if not lo < 0.0 < hi:
+            raise ConfigError(f"'{path}.state_min/state_max'[{i}] = [{lo}, {hi}] must contain hover "
+                              "(0) strictly inside")
+    lo = _number(tree, "input_lo", path)
+    hi = _number(tree, "input_hi", path)
+    if not lo < 0.0 < hi:
+        raise ConfigError(f"'{path}.input_lo/input_hi' = [{lo}, {hi}] must contain hover (0) "
+                          "strictly inside")
+    return AxisConfig(name, N, tuple(map(tuple, Q.tolist())), R, state_min, state_max, lo, hi)
+
+
+def _build(tree: dict) -> Config:
+    p = tree["plant"]
+    plant = PlantConfig(
+        mass=_number(p, "mass", "plant", lo=0.0, lo_open=True),
+        gravity=_number(p, "gravity", "plant", lo=0.0, lo_open=True),
+        inertia=_vector(p, "inertia", "plant", 3),
+        k_F=_number(p, "k_F", "plant", lo=0.0, lo_open=True),
+        k_M=_number(p, "k_M", "plant", lo=0.0, lo_open=True),
+        arm=_number(p, "arm", "plant", lo=0.0, lo_open=True),
+        u_min=_number(p, "u_min", "plant"),
+        u_max=_number(p, "u_max", "plant"),
+    )
+    if min(plant.inertia) <= 0:
+        raise ConfigError("'plant.inertia' entries must be > 0")
+    hover = plant.mass * plant.gravity / (4 * plant.k_F)
+    if not plant.u_min < hover < plant.u_max:
+        raise ConfigError(f"'plant.u_min/u_max' = [{plant.u_min}, {plant.u_max}] must contain the "
+                          f"hover command {hover:.6g} strictly inside")
+    d = tree["design"]
+    Ts = _number(d, "Ts", "design", lo=0.0, hi=10.0, lo_open=True)
+    if d["input_box"] not in ("handout", "lp"):
+        raise ConfigError(f"'design.input_box' = {d['input_box']!r}; allowed: 'handout', 'lp'")
+    round_digits = _number(d, "round_digits", "design", lo=6, hi=17, integer=True)
+    unknown = set(tree["axes"]) - set(AXES)
+    if unknown:
+        raise ConfigError(f"unknown axis {sorted(unknown)}; allowed: {', '.join(AXES)}")
+    axes = {name: _axis(name, tree["axes"][name]) for name in AXES}
+    o = tree["observer"]
+    poles = o["poles"]
+    if (not isinstance(poles, list) or len(poles) != 3
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1 for v in poles)):
+        raise ConfigError(f"'observer.poles' must be 3 real numbers inside the unit circle, got {poles!r}")
+    if len(set(poles)) != 3:
+        raise ConfigError("'observer.poles' must be distinct")
+    z_half = min(-axes["z"].input_lo, axes["z"].input_hi)
+    observer = ObserverConfig(tuple(float(v) for v in poles),
+                              _number(o, "d_max", "observer", lo=0.0, hi=z_half, lo_open=True))
+    s = tree["osqp"]
+    osqp = OsqpConfig(
+        rho=_number(s, "rho", "osqp", lo=0.0, lo_open=True),
+        sigma=_number(s, "sigma", "osqp", lo=0.0, lo_open=True),
+        alpha=_number(s, "alpha", "osqp", lo=0.0, hi=2.0, lo_open=True),
+        eps_abs=_number(s, "eps_abs", "osqp", lo=0.0),
+        eps_rel=_number(s, "eps_rel", "osqp", lo=0.0),
+        max_iter=_number(s, "max_iter", "osqp", lo=1, hi=100000, integer=True),
+        check_termination=_number(s, "check_termination", "osqp", lo=1, hi=100000, integer=True),
+        scaling=_number(s, "scaling", "osqp", lo=0, hi=100, integer=True),
+        angle_margin=_number(s, "angle_margin", "osqp", lo=0.0, hi=0.01),
+    )
+    lim = tree["limits"]
+    limits = LimitsConfig(**{k: _number(lim, k, "limits", lo=0.0, lo_open=True) for k in lim})
+    nm = tree["nmpc"]
+    if nm["solver"] not in ("rti", "sqp"):
+        raise ConfigError(f"'nmpc.solver' = {nm['solver']!r}; allowed: 'rti', 'sqp'")
+    nmpc = NmpcConfig(
+        N=_number(nm, "N", "nmpc", lo=1, hi=500, integer=True),
+        h=_number(nm, "h", "nmpc", lo=0.0, hi=10.0, lo_open=True),
+        Q=_number(nm, "Q", "nmpc", lo=0.0),
+        R=_number(nm, "R", "nmpc", lo=0.0, lo_open=True),
+        solver=nm["solver"],
+        soft_angle_weight=_number(nm, "soft_angle_weight", "nmpc", lo=0.0),
+        soft_angle_limit=_number(nm, "soft_angle_limit", "nmpc", lo=0.0, lo_open=True),
+    )
+    return Config(plant, Ts, d["input_box"], round_digits, axes, observer, osqp, limits, nmpc, tree)
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+    """Effective config: defaults, then the TOML file at `path`, then `overrides` (a dict tree)."""
+    with open(DEFAULT_CONFIG, "rb") as f:
+        tree = tomllib.load(f)
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                user = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+        tree = _merge(tree, user, "")
+    if overrides:
+        tree = _merge(tree, overrides, "")
+    return _build(tree)
+
+
+def dump_toml(tree: dict, prefix: str = "") -> str:
+    """The effective config as TOML text (for `quadmpc config --show`)."""
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "inf" if v == math.inf else "-inf" if v == -math.inf else repr(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, str):
+            return json.dumps(v)
+        return str(v)
+    lines, tables = [], []
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            tables.append((key, value))
+        else:
+            lines.append(f"{key} = {fmt(value)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for key, value in tables:
+        name = f"{prefix}.{key}" if prefix else key
+        if any(not isinstance(v, dict) for v in value.values()):
+            out += f"\n[{name}]\n"
+        out += dump_toml(value, name)
+    return out

@@ -1,0 +1,179 @@
+"""The Python reference controller: the four linear MPCs stepped exactly as the generated C steps them.
+
+One step, per axis: check the input, form the steady-state target (z with the disturbance estimate,
+yaw modulo 2π), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from its last
+solution, and apply the first input if and only if the solver reports solved. Anything else applies
+the saturated LQR fallback and reports why. Then merge into rotor commands (yaw gives way first
+when a rotor would leave its limits), clip, and feed the applied z input to the observer.
+
+The generated C implements this same step; parity tests pin the two together.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from . import status as st
+from .config import AXES
+from .design import AxisDesign, Design
+from .model import IDX, SUBSYSTEMS, wrap_angle
+
+OSQP_STATUS = {
+    osqp.SolverStatus.OSQP_SOLVED: st.SOLVED,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: st.MAX_ITER,
+    # OSQP says "solved inaccurate" only at the iteration cap: not solved, not applied.
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: st.MAX_ITER,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: st.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: st.PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE: st.DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE: st.DUAL_INFEASIBLE,
+}
+REF_INDEX = {"x": 0, "y": 1, "z": 2, "yaw": 3}
+PATTERNS = np.array([SUBSYSTEMS[a]["T"] for a in AXES])      # (4 axes, 4 rotors)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    u: np.ndarray               # (4,) rotor commands, inside [u_min, u_max]
+    status: np.ndarray          # (4,) int per axis x, y, z, yaw (codegen.status)
+    iterations: np.ndarray      # (4,) ADMM iterations per axis (0 when not solved)
+    d_hat: float                # z input disturbance estimate
+    solve_time_c_us: float | None = None
+
+
+def osqp_settings(design: Design) -> dict:
+    """The OSQP settings of every axis, exactly those the generated C carries."""
+    s = design.config.osqp
+    return dict(rho=s.rho, sigma=s.sigma, alpha=s.alpha, eps_abs=s.eps_abs, eps_rel=s.eps_rel,
+                max_iter=s.max_iter, check_termination=s.check_termination, scaling=s.scaling,
+                adaptive_rho=False, polishing=False, warm_starting=True, verbose=False)
+
+
+def make_solver(ax: AxisDesign, settings: dict) -> osqp.OSQP:
+    """An OSQP solver for the axis QP, set up at the hover state (q, l, u replaced every step)."""
+    qp = ax.qp
+    n = qp.n
+    q, l, u = qp.vectors(np.zeros(n), np.zeros(n), 0.0)
+    solver = osqp.OSQP()
+    solver.setup(P=sp.triu(sp.csc_matrix(qp.P), format="csc"), q=q, A=sp.csc_matrix(qp.A), l=l, u=u,
+                 **settings)
+    return solver
+
+
+def input_ok(design: Design, axis: str, xa: np.ndarray, ref: float) -> bool:
+    """Finite and within the plausibility limits of config [limits]."""
+    lim = design.config.limits
+    if not (np.all(np.isfinite(xa)) and math.isfinite(ref)):
+        return False
+    bound = {"wx": lim.max_abs_rate, "wy": lim.max_abs_rate, "wz": lim.max_abs_rate,
+             "roll": lim.max_abs_angle, "pitch": lim.max_abs_angle, "yaw": lim.max_abs_yaw,
+             "vx": lim.max_abs_velocity, "vy": lim.max_abs_velocity, "vz": lim.max_abs_velocity,
+             "px": lim.max_abs_position, "py": lim.max_abs_position, "pz": lim.max_abs_position}
+    states = design.axes[axis].sub.states
+    ref_bound = lim.max_abs_yaw if axis == "yaw" else lim.max_abs_position
+    return all(abs(v) <= bound[s] for v, s in zip(xa, states)) and abs(ref) <= ref_bound
+
+
+def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
+    """Saturated LQR: v = clip(us + K (x - xs)), the output error clamped to fallback_max_error."""
+    e = xa - xs
+    k = int(np.argmax(ax.sub.C[0]))
+    lim = design.config.limits.fallback_max_error
+    e[k] = min(max(e[k], -lim), lim)
+    v = us + float(ax.K[0] @ e)
+    return min(max(v, ax.input_lo), ax.input_hi)
+
+
+def merge_and_clip(us_hover: float, v: np.ndarray, u_min: float, u_max: float) -> np.ndarray:
+    """Rotor commands from v (4,) in axis order; yaw is scaled back first, then every rotor clipped."""
+    base = us_hover + PATTERNS[:3].T @ v[:3]
+    yaw = PATTERNS[3] * v[3]
+    scale = 1.0
+    for b, y in zip(base, yaw):
+        if b < u_min or b > u_max:
+            scale = 0.0
+        elif y > 0.0:
+            scale = min(scale, (u_max - b) / y)
+        elif y < 0.0:
+            scale = min(scale, (u_min - b) / y)
+    return np.clip(base + scale * yaw, u_min, u_max)
+
+
+class ReferenceController:
+    """The four linear MPCs and the z observer, stepped with OSQP from Python."""
+
+    name = "python"
+
+    def __init__(self, design: Design):
+        self.design = design
+        self.settings = osqp_settings(design)
+        self.reset()
+
+    def reset(self) -> None:
+        d = self.design
+        self.solvers = {a: make_solver(d.axes[a], self.settings) for a in AXES}
+        self.estimator = True
+        self.xhat = np.zeros(3)           # [vz, pz, d]
+        self.xhat_valid = False           # initialized from the first good measurement
+        self.us_last = {a: 0.0 for a in AXES}
+
+    def set_estimator(self, enabled: bool) -> None:
+        self.estimator = bool(enabled)
+
+    def d_hat(self) -> float:
+        return float(self.xhat[2])
+
+    def solve_axis(self, a: str, xa: np.ndarray, ref: float) -> tuple[float, int, int]:
+        """(v, status, iterations) for one axis with good input."""
+        d = self.design
+        ax = d.axes[a]
+        dist = 0.0
+        if a == "z" and self.estimator and self.xhat_valid:
+            dist = min(max(self.d_hat(), -d.config.observer.d_max), d.config.observer.d_max)
+        xs, us, status = ax.target(ref, dist)
+        self.us_last[a] = us if status == st.SOLVED else self.us_last[a]
+        if status != st.SOLVED:
+            return fallback(d, ax, xa, xs, us), status, 0
+        q, l, u = ax.qp.vectors(xa, xs, us)
+        solver = self.solvers[a]
+        solver.update(q=q, l=l, u=u)
+        res = solver.solve(raise_error=False)
+        status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
+        if status == st.SOLVED:
+            return ax.qp.first_input(ax.qp.theta(xa, xs, us), res.x), status, int(res.info.iter)
+        # An unsolved iterate is no warm start: begin the next solve from zero.
+        solver.warm_start(x=np.zeros(ax.qp.nz), y=np.zeros(ax.qp.nc))
+        return fallback(d, ax, xa, xs, us), status, int(res.info.iter)
+
+    def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
+        d = self.design
+        x = np.asarray(x, dtype=float)
+        ref = np.asarray(ref, dtype=float)
+        v = np.zeros(4)
+        status = np.zeros(4, dtype=int)
+        iters = np.zeros(4, dtype=int)
+        good = {}
+        for i, a in enumerate(AXES):
+            ax = d.axes[a]
+            xa = x[list(ax.sub.index)]
+            r = ref[REF_INDEX[a]]
+            good[a] = input_ok(d, a, xa, r)
+            if not good[a]:
+                v[i], status[i] = self.us_last[a], st.BAD_INPUT
+                continue
+            if a == "yaw":
+                r = xa[1] + float(wrap_angle(r - xa[1]))
+            v[i], status[i], iters[i] = self.solve_axis(a, xa, r)
+        u = merge_and_clip(d.us, v, d.config.plant.u_min, d.config.plant.u_max)
+        if good["z"]:
+            vz, pz = x[IDX["vz"]], x[IDX["pz"]]
+            if not self.xhat_valid:
+                self.xhat = np.array([vz, pz, 0.0])
+                self.xhat_valid = True
+            v_applied = float(np.mean(u - d.us))          # z pattern [1,1,1,1]: mean of the deviations
+            self.xhat = d.observer.update(self.xhat, v_applied, pz)
+        return StepResult(u, status, iters, self.d_hat())

@@ -1,0 +1,121 @@
+"""The whole offline design: config -> four subsystem MPCs (+ z observer), as frozen data.
+
+Per axis: ZOH model, LQR terminal law and cost, maximal invariant terminal set, steady-state target
+map and the condensed QP. Every number that later enters a QP or the C is rounded to
+config.round_digits significant digits here, once, so Python and C read the same values.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import AXES, Config
+from .input_box import InputBox, input_box
+from .invariant_set import InvariantSetResult, max_invariant_set
+from .lqr import dlqr
+from .model import Subsystem, decompose, hover_input
+from .mpc_qp import MpcQp, build_qp, round_sig
+from .observer import Observer, disturbance_observer
+from .polytope import Polytope, box
+from .target import TargetMap, target_map
+
+
+@dataclass(frozen=True, eq=False)
+class AxisDesign:
+    name: str
+    sub: Subsystem
+    N: int
+    Q: np.ndarray              # (n, n)
+    R: float
+    K: np.ndarray              # (1, n), LQR law v = K x
+    P: np.ndarray              # (n, n), DARE solution, terminal cost
+    input_lo: float            # box of v the MPC uses
+    input_hi: float
+    state_min: np.ndarray      # (n,) as configured (the QP uses them tightened by angle_margin)
+    state_max: np.ndarray
+    tightening: float          # largest abs(us) the target may demand; Xf is designed for it
+    Xf: InvariantSetResult     # terminal set in deviation coordinates
+    target: TargetMap
+    qp: MpcQp
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    config: Config
+    us: float                  # hover rotor command
+    box: InputBox
+    axes: dict                 # axis -> AxisDesign
+    observer: Observer         # z axis: [vz, pz, d]
+
+
+def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
+    ac = config.axes[sub.name]
+    digits = config.round_digits
+    Q = ac.Q_matrix
+    K, P = dlqr(sub.A, sub.B, Q, np.array([[ac.R]]))
+    K, P = round_sig(K, digits), round_sig(P, digits)
+    smin, smax = np.array(ac.state_min), np.array(ac.state_max)
+    tmap = target_map(sub.A, sub.B, sub.C, 1.0, smin, smax, lo, hi)
+    if abs(tmap.Mr[-1]) > 1e-12:
+        raise ValueError(f"axis {sub.name}: holding a reference needs input; Xf tightening undefined")
+    # us = Md_u d: only an axis with a disturbance model (z) needs input at steady state.
+    tightening = abs(tmap.Md[-1]) * config.observer.d_max if sub.name == "z" else 0.0
+    X = box(smin, smax).intersect(
+        Polytope(np.vstack((K, -K)), np.array([hi - tightening, -(lo + tightening)])))
+    Xf = max_invariant_set(sub.A + sub.B @ K, X)
+    Hf, hf = round_sig(Xf.Xf.H, digits), round_sig(Xf.Xf.h, digits)
+    Xf = InvariantSetResult(Polytope(Hf, hf), Xf.iterations, Xf.rows_before, Xf.rows_after, Xf.lp_count)
+    margin = config.osqp.angle_margin
+    qp = build_qp(sub.name, round_sig(sub.A, digits), round_sig(sub.B, digits), K, ac.N,
+                  lo, hi, smin + margin, smax - margin, Xf.Xf, digits)
+    return AxisDesign(sub.name, sub, ac.N, Q, ac.R, K, P, lo, hi, smin, smax, tightening, Xf, tmap, qp)
+
+
+def design(config: Config) -> Design:
+    """Run the full offline design for `config`."""
+    subs = decompose(config.plant, config.Ts)
+    ib = input_box(config)
+    axes = {a: _axis(config, subs[a], float(ib.lo[a]), float(ib.hi[a])) for a in AXES}
+    z = subs["z"]
+    obs = disturbance_observer(z.A, z.B, z.C, config.observer.poles)
+    obs = Observer(*(round_sig(m, config.round_digits) for m in (obs.Aa, obs.Ba, obs.Ca, obs.L)))
+    return Design(config, hover_input(config.plant), ib, axes, obs)
+
+
+def _list(a) -> list:
+    return np.asarray(a, dtype=float).tolist()
+
+
+def to_json(d: Design) -> dict:
+    """design.json: every artefact a user inspects, matrices as nested lists (SPEC units)."""
+    axes = {}
+    for name, ax in d.axes.items():
+        S = box(ax.state_min, ax.state_max)
+        axes[name] = {
+            "states": list(ax.sub.states),
+            "rotor_pattern": _list(ax.sub.T),
+            "A": _list(round_sig(ax.sub.A, d.config.round_digits)),
+            "B": _list(round_sig(ax.sub.B, d.config.round_digits)),
+            "C": _list(ax.sub.C),
+            "Q": _list(ax.Q), "R": [[ax.R]], "N": ax.N,
+            "K": _list(ax.K), "P": _list(ax.P),
+            "input_box": {"lo": ax.input_lo, "hi": ax.input_hi},
+            "state_constraints": {"H": _list(S.H), "h": _list(S.h)},
+            "Xf": {"H": _list(ax.Xf.Xf.H), "h": _list(ax.Xf.Xf.h),
+                   "stats": ax.Xf.stats, "input_tightening": ax.tightening},
+            "target": {"Mr": _list(ax.target.Mr), "Md": _list(ax.target.Md)},
+            "qp": {"variables": ax.qp.nz, "constraints": ax.qp.nc, "rows": ax.qp.rows},
+        }
+    return {
+        "config_hash": d.config.hash,
+        "Ts": d.config.Ts,
+        "hover_input": d.us,
+        "input_box": {"source": d.box.source, "lo": {k: float(v) for k, v in d.box.lo.items()},
+                      "hi": {k: float(v) for k, v in d.box.hi.items()},
+                      "rotor_min": d.box.rotor_min, "rotor_max": d.box.rotor_max},
+        "axes": axes,
+        "observer": {"axis": "z", "states": ["vz", "pz", "d"], "poles": list(d.config.observer.poles),
+                     "A": _list(d.observer.Aa), "B": _list(d.observer.Ba), "C": _list(d.observer.Ca),
+                     "L": _list(d.observer.L), "d_max": d.config.observer.d_max},
+    }

@@ -1,0 +1,82 @@
+"""The box of subsystem inputs (v_x, v_y, v_z, v_yaw) and what it means for the rotors.
+
+u = us + sum_i T_i v_i, so over a box of v the extreme rotor commands sit at its 16 corners. The
+handout box is the config's per-axis numbers; the LP box (SPEC §2) is the largest box, x and y
+symmetric, yaw fixed, z's lower bound fixed, whose every corner keeps all rotors in [u_min, u_max].
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from .config import AXES, Config
+from .model import SUBSYSTEMS, hover_input
+
+
+@dataclass(frozen=True)
+class InputBox:
+    lo: dict             # axis -> lower bound of v (subsystem input units)
+    hi: dict             # axis -> upper bound of v
+    source: str          # "handout" or "lp"
+    rotor_min: float     # smallest rotor command over the box's corners
+    rotor_max: float     # largest rotor command over the box's corners
+
+
+def _patterns() -> np.ndarray:
+    """T (4 rotors, 4 axes): column a is the rotor pattern of axis a."""
+    return np.array([SUBSYSTEMS[a]["T"] for a in AXES]).T
+
+
+def rotor_range(us: float, lo: dict, hi: dict) -> tuple[float, float]:
+    """(min, max) rotor command over all corners of the box [lo, hi] (exact: u is affine in v)."""
+    T = _patterns()
+    corners = np.array(list(itertools.product(*[(lo[a], hi[a]) for a in AXES])))
+    u = us + corners @ T.T
+    return float(u.min()), float(u.max())
+
+
+def lp_box(config: Config) -> tuple[dict, dict]:
+    """SPEC §2's LP box: maximize the x/y half-width a, then z's upper bound, corners admissible.
+
+    Yaw keeps its configured box and z its configured lower bound. Two LPs (HiGHS), variables
+    (a, z_hi), one pair of inequalities per corner and rotor.
+    """
+    p = config.plant
+    us = hover_input(p)
+    T = _patterns()
+    yaw_lo, yaw_hi = config.axes["yaw"].input_lo, config.axes["yaw"].input_hi
+    z_lo = config.axes["z"].input_lo
+    rows, rhs = [], []
+    for sx, sy, z_is_hi, yaw in itertools.product((-1, 1), (-1, 1), (False, True), (yaw_lo, yaw_hi)):
+        for r in range(4):
+            # rotor r = us + T[r,x] sx a + T[r,y] sy a + T[r,z] (z_hi or z_lo) + T[r,yaw] yaw
+            coef = np.array([T[r, 0] * sx + T[r, 1] * sy, T[r, 2] if z_is_hi else 0.0])
+            const = us + (0.0 if z_is_hi else T[r, 2] * z_lo) + T[r, 3] * yaw
+            rows += [coef, -coef]
+            rhs += [p.u_max - const, const - p.u_min]
+    A_ub, b_ub = np.array(rows), np.array(rhs)
+    first = linprog([-1.0, 0.0], A_ub=A_ub, b_ub=b_ub, bounds=[(0, None), (0, None)], method="highs")
+    if first.status != 0:
+        raise ValueError(f"LP input box: no admissible box ({first.message})")
+    a = first.x[0]
+    second = linprog([0.0, -1.0], A_ub=A_ub, b_ub=b_ub, bounds=[(a, a), (0, None)], method="highs")
+    if second.status != 0:
+        raise ValueError(f"LP input box: no admissible z bound ({second.message})")
+    z_hi = second.x[1]
+    lo = {"x": -a, "y": -a, "z": z_lo, "yaw": yaw_lo}
+    hi = {"x": a, "y": a, "z": z_hi, "yaw": yaw_hi}
+    return lo, hi
+
+
+def input_box(config: Config) -> InputBox:
+    """The input box the design uses (config.input_box) and its worst rotor excursion."""
+    if config.input_box == "lp":
+        lo, hi = lp_box(config)
+    else:
+        lo = {a: config.axes[a].input_lo for a in AXES}
+        hi = {a: config.axes[a].input_hi for a in AXES}
+    rmin, rmax = rotor_range(hover_input(config.plant), lo, hi)
+    return InputBox(lo, hi, config.input_box, rmin, rmax)

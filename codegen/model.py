@@ -1,0 +1,163 @@
+"""Quadcopter model: nonlinear dynamics (CasADi and numpy), trim, linearization, ZOH, subsystems.
+
+State x = [wx wy wz, roll pitch yaw, vx vy vz, px py pz] (rad/s, rad, m/s, m); input u = the four
+rotor commands. Dynamics of SPEC §1: w' = I^-1(-w x Iw + M), theta' = w, v' = (-m g e_z + F R e_z)/m,
+p' = v, with [F; M] = G u.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from .config import PlantConfig
+
+STATE_NAMES = ("wx", "wy", "wz", "roll", "pitch", "yaw", "vx", "vy", "vz", "px", "py", "pz")
+IDX = {name: i for i, name in enumerate(STATE_NAMES)}
+
+# Subsystems of SPEC §2: state indices into x (in subsystem order), rotor pattern T, output index.
+SUBSYSTEMS = {
+    "x": dict(states=("wy", "pitch", "vx", "px"), T=(-1.0, 0.0, 1.0, 0.0), output="px"),
+    "y": dict(states=("wx", "roll", "vy", "py"), T=(0.0, 1.0, 0.0, -1.0), output="py"),
+    "z": dict(states=("vz", "pz"), T=(1.0, 1.0, 1.0, 1.0), output="pz"),
+    "yaw": dict(states=("wz", "yaw"), T=(-1.0, 1.0, -1.0, 1.0), output="yaw"),
+}
+
+
+def wrap_angle(a):
+    """Angle(s) a (rad) wrapped to (-π, π]: yaw references and errors are compared modulo 2π."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
+def mixing_matrix(p: PlantConfig) -> np.ndarray:
+    """G (4, 4): [F; Mroll; Mpitch; Myaw] = G u."""
+    kFL = p.k_F * p.arm
+    return np.array([[p.k_F, p.k_F, p.k_F, p.k_F],
+                     [0.0, kFL, 0.0, -kFL],
+                     [-kFL, 0.0, kFL, 0.0],
+                     [p.k_M, -p.k_M, p.k_M, -p.k_M]])
+
+
+def hover_input(p: PlantConfig) -> float:
+    """Rotor command at hover, m g / (4 kF) (same on every rotor)."""
+    return p.mass * p.gravity / (4.0 * p.k_F)
+
+
+def dynamics_casadi(p: PlantConfig) -> ca.Function:
+    """f(x[12], u[4]) -> xdot[12] as a CasADi Function named 'quad_f'."""
+    x = ca.SX.sym("x", 12)
+    u = ca.SX.sym("u", 4)
+    G = mixing_matrix(p)
+    I = np.diag(p.inertia)
+    Iinv = np.diag(1.0 / np.array(p.inertia))
+    w, roll, pitch = x[0:3], x[3], x[4]
+    FM = ca.mtimes(ca.DM(G), u)
+    wdot = ca.mtimes(ca.DM(Iinv), -ca.cross(w, ca.mtimes(ca.DM(I), w)) + FM[1:4])
+    Rez = ca.vertcat(ca.sin(pitch), -ca.sin(roll) * ca.cos(pitch), ca.cos(roll) * ca.cos(pitch))
+    vdot = FM[0] * Rez / p.mass - ca.DM([0.0, 0.0, p.gravity])
+    xdot = ca.vertcat(wdot, w, vdot, x[6:9])
+    return ca.Function("quad_f", [x, u], [xdot], ["x", "u"], ["xdot"])
+
+
+def dynamics_numpy(p: PlantConfig):
+    """Fast numpy twin of dynamics_casadi: returns f(x (12,), u (4,)) -> xdot (12,)."""
+    G = mixing_matrix(p)
+    Ix, Iy, Iz = p.inertia
+    I = np.array(p.inertia, dtype=float)
+    m, g = p.mass, p.gravity
+
+    def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        FM = G @ u
+        wx, wy, wz = x[0], x[1], x[2]
+        # w x Iw written out: np.cross costs 15x more than the whole rest of f
+        gyro = np.array([wy * wz * (Iz - Iy), wz * wx * (Ix - Iz), wx * wy * (Iy - Ix)])
+        wdot = (FM[1:4] - gyro) / I
+        sr, cr = np.sin(x[3]), np.cos(x[3])
+        sp, cp = np.sin(x[4]), np.cos(x[4])
+        vdot = FM[0] / m * np.array([sp, -sr * cp, cr * cp])
+        vdot[2] -= g
+        return np.concatenate((wdot, x[0:3], vdot, x[6:9]))
+
+    return f
+
+
+def trim(p: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Hover trim (xs (12,), us (4,)): at rest at the origin, every rotor at m g / (4 kF)."""
+    return np.zeros(12), np.full(4, hover_input(p))
+
+
+def linearize(p: PlantConfig, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous Jacobians (Ac (12, 12), Bc (12, 4)) of f at (xs, us), by CasADi AD."""
+    f = dynamics_casadi(p)
+    x = ca.SX.sym("x", 12)
+    u = ca.SX.sym("u", 4)
+    jac = ca.Function("quad_f_jac", [x, u], [ca.jacobian(f(x, u), x), ca.jacobian(f(x, u), u)])
+    Ac, Bc = jac(xs, us)
+    return np.array(Ac), np.array(Bc)
+
+
+def c2d(Ac: np.ndarray, Bc: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization: (A, B) = (e^{Ac Ts}, ∫_0^Ts e^{Ac t} dt Bc), exactly."""
+    n, m = Bc.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = Ac
+    M[:n, n:] = Bc
+    E = scipy.linalg.expm(M * Ts)
+    return E[:n, :n], E[:n, n:]
+
+
+@dataclass(frozen=True)
+class Subsystem:
+    """One decoupled subsystem at hover: x_i+ = A x_i + B v_i, y_i = C x_i, u = us + T^T v_i."""
+    name: str
+    states: tuple          # names of the subsystem states, in order
+    index: tuple           # their indices in the 12-state vector
+    T: np.ndarray          # (4,) rotor pattern
+    A: np.ndarray          # (n, n) discrete
+    B: np.ndarray          # (n, 1) discrete
+    C: np.ndarray          # (1, n) output row
+    Ac: np.ndarray         # (n, n) continuous
+    Bc: np.ndarray         # (n, 1) continuous
+
+
+def decompose(p: PlantConfig, Ts: float) -> dict:
+    """Linearize at hover and split into the four subsystems of SPEC §2 (dict name -> Subsystem).
+
+    Raises ValueError if the 12-state model does not split exactly (a coupling term survives).
+    """
+    xs, us = trim(p)
+    Ac, Bc = linearize(p, xs, us)
+    out = {}
+    covered = []
+    for name, spec in SUBSYSTEMS.items():
+        idx = tuple(IDX[s] for s in spec["states"])
+        T = np.array(spec["T"])
+        Bc_i = Bc @ T[:, None]                      # continuous effect of the pattern on all states
+        others = [i for i in range(12) if i not in idx]
+        if np.abs(Bc_i[others]).max() > 1e-12 or np.abs(Ac[np.ix_(others, idx)]).max() > 1e-12:
+            raise ValueError(f"subsystem {name} does not decouple at hover")
+        Aci, Bci = Ac[np.ix_(idx, idx)], Bc_i[list(idx)]
+        A, B = c2d(Aci, Bci, Ts)
+        C = np.zeros((1, len(idx)))
+        C[0, spec["states"].index(spec["output"])] = 1.0
+        out[name] = Subsystem(name, spec["states"], idx, T, A, B, C, Aci, Bci)
+        covered += idx
+    assert sorted(covered) == list(range(12))
+    return out
+
+
+def merge(p: PlantConfig, v: dict) -> np.ndarray:
+    """Rotor commands u = us + sum_i T_i v_i (4,), unclipped, from subsystem inputs v[name]."""
+    u = np.full(4, hover_input(p))
+    for name, spec in SUBSYSTEMS.items():
+        u += np.array(spec["T"]) * v[name]
+    return u
+
+
+def split(p: PlantConfig, u: np.ndarray) -> dict:
+    """Inverse of merge: the subsystem inputs v[name] that produce rotor commands u (patterns are orthogonal)."""
+    du = np.asarray(u, dtype=float) - hover_input(p)
+    return {name: float(np.dot(spec["T"], du) / np.dot(spec["T"], spec["T"]))
+            for name, spec in SUBSYSTEMS.items()}

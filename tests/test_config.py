@@ -1,0 +1,61 @@
+"""Config: SPEC defaults load; every bad value is refused with the key named and the range given."""
+import pytest
+
+from codegen.config import ConfigError, dump_toml, load_config
+
+
+def test_defaults_are_the_spec_numbers():
+    c = load_config()
+    assert c.plant.mass == 8.0 and c.plant.gravity == 9.81 and c.plant.inertia == (10.0, 10.0, 15.0)
+    assert c.Ts == 0.2 and c.input_box == "handout"
+    for a in ("x", "y", "z", "yaw"):
+        assert c.axes[a].N == 20 and c.axes[a].R == 5.0
+    assert (c.axes["x"].input_lo, c.axes["x"].input_hi) == (-0.3, 0.3)
+    assert (c.axes["z"].input_lo, c.axes["z"].input_hi) == (-0.2, 0.3)
+    assert c.axes["x"].state_max[1] == 0.035
+    assert c.observer.poles == (0.4, 0.5, 0.6)
+
+
+def test_override_file(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[design]\nTs = 0.02\n[axes.x]\nN = 30\n")
+    c = load_config(f)
+    assert c.Ts == 0.02 and c.axes["x"].N == 30 and c.axes["y"].N == 20
+    assert c.hash != load_config().hash
+
+
+@pytest.mark.parametrize("over, words", [
+    ({"plant": {"masss": 1.0}}, ["plant.masss", "allowed", "mass"]),
+    ({"axes": {"x": {"N": 0}}}, ["axes.x.N", "[1, 500]"]),
+    ({"axes": {"x": {"Q": [1.0, 1.0]}}}, ["axes.x.Q", "4"]),
+    ({"axes": {"z": {"Q": [[1.0, 2.0], [2.0, 1.0]]}}}, ["axes.z.Q", "positive semidefinite"]),
+    ({"axes": {"yaw": {"R": 0.0}}}, ["axes.yaw.R", "(0.0"]),
+    ({"axes": {"z": {"input_lo": 0.1}}}, ["axes.z.input_lo", "hover"]),
+    ({"axes": {"x": {"state_max": [1.0, -0.01, 1.0, 1.0]}}}, ["axes.x.state_min/state_max", "hover"]),
+    ({"plant": {"u_max": 0.5}}, ["plant.u_min/u_max", "hover"]),
+    ({"design": {"input_box": "big"}}, ["design.input_box", "'lp'"]),
+    ({"design": {"Ts": -1.0}}, ["design.Ts"]),
+    ({"observer": {"poles": [0.4, 0.5, 1.2]}}, ["observer.poles", "unit circle"]),
+    ({"osqp": {"max_iter": 2.5}}, ["osqp.max_iter", "integer"]),
+    ({"axes": {"w": {}}}, ["axes.w", "allowed"]),
+])
+def test_bad_values_name_the_key(over, words):
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=over)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_bad_toml_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[design\nTs = 1")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(f)
+
+
+def test_show_round_trips(tmp_path):
+    """The printed effective config is itself a valid config giving the same hash."""
+    c = load_config(overrides={"axes": {"z": {"N": 12}}})
+    f = tmp_path / "shown.toml"
+    f.write_text(dump_toml(c.effective))
+    assert load_config(f).hash == c.hash
