@@ -64,18 +64,25 @@ def make_solver(ax: AxisDesign, settings: dict) -> osqp.OSQP:
     return solver
 
 
-def input_ok(design: Design, axis: str, xa: np.ndarray, ref: float) -> bool:
-    """Finite and within the plausibility limits of config [limits]."""
+def plausibility_bounds(design: Design, axis: str) -> tuple[np.ndarray, float]:
+    """(bound per axis state (n,), bound on the axis reference) from config [limits]."""
     lim = design.config.limits
-    if not (np.all(np.isfinite(xa)) and math.isfinite(ref)):
-        return False
-    bound = {"wx": lim.max_abs_rate, "wy": lim.max_abs_rate, "wz": lim.max_abs_rate,
-             "roll": lim.max_abs_angle, "pitch": lim.max_abs_angle, "yaw": lim.max_abs_yaw,
-             "vx": lim.max_abs_velocity, "vy": lim.max_abs_velocity, "vz": lim.max_abs_velocity,
-             "px": lim.max_abs_position, "py": lim.max_abs_position, "pz": lim.max_abs_position}
-    states = design.axes[axis].sub.states
+    by_kind = {"w": lim.max_abs_rate, "v": lim.max_abs_velocity, "p": lim.max_abs_position}
+    bounds = []
+    for s in design.axes[axis].sub.states:
+        if s in ("roll", "pitch"):
+            bounds.append(lim.max_abs_angle)
+        elif s == "yaw":
+            bounds.append(lim.max_abs_yaw)
+        else:
+            bounds.append(by_kind[s[0]])
     ref_bound = lim.max_abs_yaw if axis == "yaw" else lim.max_abs_position
-    return all(abs(v) <= bound[s] for v, s in zip(xa, states)) and abs(ref) <= ref_bound
+    return np.array(bounds), ref_bound
+
+
+def input_ok(bounds: np.ndarray, ref_bound: float, xa: np.ndarray, ref: float) -> bool:
+    """Finite and within the plausibility limits (NaN fails every comparison)."""
+    return bool(np.all(np.abs(xa) <= bounds) and abs(ref) <= ref_bound)
 
 
 def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
@@ -111,6 +118,7 @@ class ReferenceController:
     def __init__(self, design: Design):
         self.design = design
         self.settings = osqp_settings(design)
+        self.bounds = {a: plausibility_bounds(design, a) for a in AXES}
         self.reset()
 
     def reset(self) -> None:
@@ -144,7 +152,10 @@ class ReferenceController:
         res = solver.solve(raise_error=False)
         status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
         if status == st.SOLVED:
-            return ax.qp.first_input(ax.qp.theta(xa, xs, us), res.x), status, int(res.info.iter)
+            v = ax.qp.first_input(ax.qp.theta(xa, xs, us), res.x)
+            if math.isfinite(v):
+                return v, status, int(res.info.iter)
+            status = st.SOLVER_ERROR
         # An unsolved iterate is no warm start: begin the next solve from zero.
         solver.warm_start(x=np.zeros(ax.qp.nz), y=np.zeros(ax.qp.nc))
         return fallback(d, ax, xa, xs, us), status, int(res.info.iter)
@@ -161,7 +172,7 @@ class ReferenceController:
             ax = d.axes[a]
             xa = x[list(ax.sub.index)]
             r = ref[REF_INDEX[a]]
-            good[a] = input_ok(d, a, xa, r)
+            good[a] = input_ok(*self.bounds[a], xa, r)
             if not good[a]:
                 v[i], status[i] = self.us_last[a], st.BAD_INPUT
                 continue

@@ -19,12 +19,16 @@ SCENARIOS = ROOT / "scenarios"
 DEMO_SCENARIOS = ("r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg",
                   "r1_yaw_pos", "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all", "p1_path",
                   "d1_t1_z", "d1_t1_z_noest", "d1_t1_all", "d1_path", "d1_path_noest")
-CONTROLLERS = ("python",)
+CONTROLLERS = ("python", "c")
 
 
-def make_controller(kind: str, d):
+def make_controller(kind: str, d, real: str = "float"):
+    """The controller `kind` for design d: the Python reference, or the generated C (float/double)."""
     if kind == "python":
         return ReferenceController(d)
+    if kind == "c":
+        from .c_controller import CController, generated_dir
+        return CController(generated_dir(d.config, real))
     raise ValueError(f"unknown controller {kind!r}; allowed: {', '.join(CONTROLLERS)}")
 
 
@@ -59,10 +63,21 @@ def cmd_design(args) -> int:
     return 0
 
 
+def cmd_generate(args) -> int:
+    from codegen.emit import generate
+    cfg = load_config(args.config)
+    manifest = generate(cfg, args.out, args.real)
+    total = sum(f["bytes"] for f in manifest["files"].values())
+    qp = ", ".join(f"{a} {q['variables']}x{q['constraints']}" for a, q in manifest["qp"].items())
+    print(f"generated {args.out}/ ({args.real}, config {cfg.hash}): {len(manifest['files'])} files, "
+          f"{total} bytes; QPs (variables x constraints): {qp}")
+    return 0
+
+
 def cmd_sil(args) -> int:
     d = design(load_config(args.config))
-    run, metrics = fly(Path(args.scenario), make_controller(args.controller, d), d)
-    metrics["controller"] = args.controller
+    run, metrics = fly(Path(args.scenario), make_controller(args.controller, d, args.real), d)
+    metrics["controller"] = args.controller if args.controller == "python" else f"c-{args.real}"
     write_outputs(run, metrics, Path(args.out))
     print(format_table([(run.scenario, metrics)]))
     print(f"wrote {args.out}/metrics.json and trajectory.csv")
@@ -94,7 +109,7 @@ def cmd_demo(args) -> int:
     cfg = load_config(args.config)
     print(f"design (config hash {cfg.hash}) ...")
     d = design(cfg)
-    controller = make_controller(args.controller, d)
+    controller = make_controller(args.controller, d, args.real)
     rows = []
     out = Path(args.out)
     for name in DEMO_SCENARIOS:
@@ -121,14 +136,21 @@ def main(argv=None) -> int:
     p.add_argument("--config")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_design)
+    p = sub.add_parser("generate", help="design and emit the C controller")
+    p.add_argument("--config")
+    p.add_argument("--out", default=str(ROOT / "generated"))
+    p.add_argument("--real", default="float", choices=("float", "double"))
+    p.set_defaults(func=cmd_generate)
     p = sub.add_parser("sil", help="fly one scenario in the loop")
     p.add_argument("scenario")
     p.add_argument("--controller", default="python", choices=CONTROLLERS)
+    p.add_argument("--real", default="float", choices=("float", "double"))
     p.add_argument("--config")
     p.add_argument("--out", default="results/sil")
     p.set_defaults(func=cmd_sil)
     p = sub.add_parser("demo", help="design, then fly the reference scenarios and print the table")
-    p.add_argument("--controller", default="python", choices=CONTROLLERS)
+    p.add_argument("--controller", default="c", choices=CONTROLLERS)
+    p.add_argument("--real", default="float", choices=("float", "double"))
     p.add_argument("--config")
     p.add_argument("--out", default="results/demo")
     p.set_defaults(func=cmd_demo)

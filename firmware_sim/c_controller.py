@@ -1,0 +1,126 @@
+"""The generated linear controller as a Python object: libquad_mpc.a built by generated/Makefile,
+wrapped with cffi (API mode) and stepped through the controller protocol of firmware_sim.runner.
+
+The library is built out of tree (build/c/<manifest hash>/) with the host flags, so a changed
+generation is rebuilt and an unchanged one is reused. A small host-only shim times each step with
+clock_gettime inside C; the generated code itself has no clock.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from codegen.config import Config
+from codegen.controller import StepResult
+from codegen.emit import generate
+
+from .cbuild import BUILD, HOST_CFLAGS, ROOT, build_extension
+
+GENERATED = ROOT / "generated"
+
+CDEF = """
+typedef {real} quad_real;
+typedef struct {{ int status[4]; int iterations[4]; quad_real d_hat; }} quad_mpc_info;
+void quad_mpc_init(void);
+void quad_mpc_set_estimator(int enabled);
+int quad_mpc_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info);
+double sil_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info,
+                int *result);
+"""
+
+SHIM = """
+#define _POSIX_C_SOURCE 199309L
+#include <time.h>
+#include "quad_mpc.h"
+/* host-only: the step timed by a monotonic clock, in microseconds */
+static double sil_step(const quad_real x[12], const quad_real ref[4], quad_real u[4],
+                       quad_mpc_info *info, int *result)
+{
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    *result = quad_mpc_step(x, ref, u, info);
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    return (double)(b.tv_sec - a.tv_sec) * 1e6 + (double)(b.tv_nsec - a.tv_nsec) * 1e-3;
+}
+"""
+
+
+def real_type(gen_dir: Path) -> str:
+    """'float' or 'double', as fixed in the generated header."""
+    m = re.search(r"typedef (float|double) quad_real;", (gen_dir / "quad_mpc.h").read_text())
+    if m is None:
+        raise ValueError(f"{gen_dir}/quad_mpc.h does not define quad_real")
+    return m.group(1)
+
+
+def build_library(gen_dir: Path, cflags=HOST_CFLAGS) -> Path:
+    """Run the generated Makefile out of tree; returns the path of libquad_mpc.a."""
+    key = hashlib.sha256((gen_dir / "manifest.json").read_bytes() + " ".join(cflags).encode()).hexdigest()[:12]
+    build = BUILD.parent / "c" / key
+    subprocess.run(["make", "-s", "-C", str(gen_dir), f"BUILD={build}", "CC=gcc",
+                    f"CFLAGS={' '.join(cflags)}"], check=True, capture_output=True, text=True)
+    return build / "libquad_mpc.a"
+
+
+def load_library(gen_dir: Path):
+    """The cffi module of the controller generated in gen_dir (built on first use)."""
+    gen_dir = Path(gen_dir).resolve()
+    lib = build_library(gen_dir)
+    real = real_type(gen_dir)
+    return build_extension(f"quad_mpc_{real}", CDEF.format(real=real), SHIM, include_dirs=[gen_dir],
+                           objects=[lib])
+
+
+def generated_dir(config: Config, real: str) -> Path:
+    """Where the C of `config` lives: generated/ for the float build (regenerated when missing),
+    build/generated_double/<config hash> for a double variant (never touching generated/)."""
+    if real == "float":
+        manifest = GENERATED / "manifest.json"
+        if not (GENERATED / "quad_mpc.c").exists():
+            generate(config, GENERATED, "float")
+        got = json.loads(manifest.read_text())["config_hash"]
+        if got != config.hash:
+            raise ValueError(f"generated/ holds config {got}, not {config.hash}: run "
+                             "`quadmpc generate --config F` for this config first")
+        return GENERATED
+    out = BUILD.parent / f"generated_{real}" / config.hash
+    if not (out / "manifest.json").exists():
+        generate(config, out, real)
+    return out
+
+
+class CController:
+    """The generated C step behind the controller protocol (reset, set_estimator, step)."""
+
+    def __init__(self, gen_dir: Path):
+        self.module = load_library(gen_dir)
+        self.real = real_type(Path(gen_dir))
+        self.name = f"c-{self.real}"
+        ffi = self.module.ffi
+        self.dtype = np.float32 if self.real == "float" else np.float64
+        self._info = ffi.new("quad_mpc_info *")
+        self._result = ffi.new("int *")
+        self._u = np.zeros(4, dtype=self.dtype)
+        self.reset()
+
+    def reset(self) -> None:
+        self.module.lib.quad_mpc_init()
+
+    def set_estimator(self, enabled: bool) -> None:
+        self.module.lib.quad_mpc_set_estimator(1 if enabled else 0)
+
+    def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
+        ffi = self.module.ffi
+        xc = np.ascontiguousarray(x, dtype=self.dtype)
+        rc = np.ascontiguousarray(ref, dtype=self.dtype)
+        t_us = self.module.lib.sil_step(ffi.cast("quad_real *", xc.ctypes.data),
+                                        ffi.cast("quad_real *", rc.ctypes.data),
+                                        ffi.cast("quad_real *", self._u.ctypes.data), self._info, self._result)
+        info = self._info
+        return StepResult(self._u.astype(float), np.array(list(info.status), dtype=int),
+                          np.array(list(info.iterations), dtype=int), float(info.d_hat), t_us)

@@ -1,0 +1,60 @@
+"""Build generated C into a Python extension (cffi, API mode), out of tree and cached by content.
+
+The module name carries a hash of every source, header, the cdef and the flags, so a changed
+generation builds a new module and an unchanged one is imported from the build folder at once.
+Host builds use -ffp-contract=off so results never depend on fused multiply-adds.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import sys
+from pathlib import Path
+
+import cffi
+
+ROOT = Path(__file__).resolve().parent.parent
+BUILD = ROOT / "build" / "cffi"
+HOST_CFLAGS = ("-O2", "-std=c99", "-ffp-contract=off", "-fPIC")
+
+
+def _digest(paths, extra: str) -> str:
+    h = hashlib.sha256(extra.encode())
+    for p in sorted(paths):
+        h.update(str(p.name).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def build_extension(stem: str, cdef: str, include: str, include_dirs, sources=(), objects=(),
+                    cflags=HOST_CFLAGS, build_dir: Path = BUILD):
+    """Build a module exposing `cdef` (the C declarations Python may call).
+
+    include: the C text placed before the wrapper (e.g. '#include "quad_mpc.h"'); sources: C files
+    compiled with `cflags`; objects: prebuilt static libraries or objects linked in (e.g. the
+    generated libquad_mpc.a built with -fPIC). Returns the imported module (.ffi, .lib).
+    """
+    sources = [Path(s).resolve() for s in sources]
+    objects = [Path(o).resolve() for o in objects]
+    include_dirs = [Path(d).resolve() for d in include_dirs]
+    headers = [h for d in include_dirs for h in d.glob("*.h")]
+    name = f"_{stem}_{_digest(sources + objects + headers, cdef + include + ' '.join(cflags))}"
+    out = build_dir / name
+    found = list(out.glob(f"{name}*.so"))
+    if not found:
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        ffi.set_source(name, include, sources=[str(s) for s in sources],
+                       include_dirs=[str(d) for d in include_dirs],
+                       extra_objects=[str(o) for o in objects],
+                       extra_compile_args=list(cflags), libraries=["m"])
+        out.mkdir(parents=True, exist_ok=True)
+        ffi.compile(tmpdir=str(out), verbose=False)
+        found = list(out.glob(f"{name}*.so"))
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, found[0])
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[name] = module
+    return module

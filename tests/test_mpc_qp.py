@@ -1,0 +1,299 @@
+"""The condensed, prestabilized QP (codegen/mpc_qp.py) is exactly the MPC of SPEC §3.
+
+DESIGN.md asks for a second, independent formulation that exists only in the tests. This file
+writes it from scratch: a sparse, non-condensed QP in ABSOLUTE variables
+
+    decision w = [x_0, ..., x_N, u_0, ..., u_{N-1}]
+    min  sum_{i<N} (x_i - xs)' Q (x_i - xs) + R (u_i - us)^2 + (x_N - xs)' P (x_N - xs)
+    s.t. x_0 = measured state,  x_{i+1} = A x_i + B u_i + B d       (equalities)
+         lo <= u_i <= hi (i < N),  smin <= x_i <= smax (i = 1..N),  Hf (x_N - xs) <= hf
+
+and solves it, and the condensed QP, exactly with DAQP (a dual active-set solver: the solution is
+the exact optimum of the final active set, so both are references to ~1e-10, far below the 1e-6
+the comparisons require). Nothing of codegen's condensing (prediction matrices, prestabilization,
+affine maps) is reused; only the design data (A, B, Q, R, P, Xf, bounds, target) is.
+
+The disturbance d enters the absolute dynamics because the target satisfies xs = A xs + B us + B d:
+only then is the deviation MPC of SPEC §3 the absolute MPC above (d = 0 except on z).
+"""
+import daqp
+import numpy as np
+import pytest
+
+from codegen.config import load_config
+from codegen.design import design
+
+AXES = ("x", "y", "z", "yaw")
+BIG = 1e30                 # DAQP's infinity: bounds at or beyond it are not constraints
+DAQP_OPTIMAL = 1
+DAQP_INFEASIBLE = -1
+EXACT = dict(primal_tol=1e-10)   # DAQP accepts inactive rows violated by at most this
+TOL_INPUT = 1e-6           # agreement of the input sequences (inputs are O(0.1..0.3))
+TOL_COST = 1e-8            # relative agreement of optimal costs
+TOL_ACTIVE = 1e-7          # slack below which a constraint counts as active
+SAMPLES = 100              # feasible states per axis (at least 30 asked; cheap)
+# Per-axis standard deviation of x0 - xs, chosen so that a good share of the draws is feasible
+# and many of those push into the input, state and terminal constraints.
+SCALES = {"x": [0.2, 0.025, 1.0, 3.0], "y": [0.2, 0.025, 1.0, 3.0], "z": [1.5, 5.0],
+          "yaw": [0.5, 2.0]}
+
+
+@pytest.fixture(scope="module")
+def d():
+    return design(load_config())
+
+
+def _finite(v):
+    return np.clip(np.asarray(v, dtype=float), -BIG, BIG)
+
+
+def solve_condensed(ax, x0, xs, us):
+    """DAQP on the condensed QP exactly as codegen states it: (c, exitflag)."""
+    qp = ax.qp
+    q, l, u = qp.vectors(x0, xs, us)
+    c, _, flag, _ = daqp.solve(np.array(qp.P, dtype=float), np.array(q, dtype=float),
+                               np.ascontiguousarray(qp.A, dtype=float), _finite(u), _finite(l),
+                               np.zeros(qp.nc, dtype=np.intc), **EXACT)
+    return np.array(c), flag
+
+
+class Sparse:
+    """The sparse absolute-variable MPC of one axis, built row by row from the design data."""
+
+    def __init__(self, d, ax):
+        self.ax = ax
+        A, B = ax.sub.A, ax.sub.B[:, 0]
+        n, N = A.shape[0], ax.N
+        self.n, self.N, self.nx = n, N, n * (N + 1)
+        self.nw = self.nx + N
+        self.margin = d.config.osqp.angle_margin
+        self.A, self.B = A, B
+
+    def x_slice(self, i):
+        return slice(i * self.n, (i + 1) * self.n)
+
+    def u_index(self, i):
+        return self.nx + i
+
+    def problem(self, x0, xs, us, dist):
+        ax, n, N, nw = self.ax, self.n, self.N, self.nw
+        # cost 1/2 w'Hw + f'w (+ const) of the stage and terminal terms around (xs, us)
+        H = np.zeros((nw, nw))
+        f = np.zeros(nw)
+        for i in range(N + 1):
+            W = ax.Q if i < N else ax.P
+            H[self.x_slice(i), self.x_slice(i)] = 2.0 * W
+            f[self.x_slice(i)] = -2.0 * W @ xs
+        for i in range(N):
+            H[self.u_index(i), self.u_index(i)] = 2.0 * ax.R
+            f[self.u_index(i)] = -2.0 * ax.R * us
+        rows, lo, hi, sense = [], [], [], []
+
+        def row(r, low, up, s=0):
+            rows.append(r)
+            lo.append(low)
+            hi.append(up)
+            sense.append(s)
+
+        for j in range(n):                                   # x_0 = measured state
+            r = np.zeros(nw)
+            r[j] = 1.0
+            row(r, x0[j], x0[j], 5)
+        for i in range(N):                                   # x_{i+1} - A x_i - B u_i = B d
+            for j in range(n):
+                r = np.zeros(nw)
+                r[(i + 1) * n + j] = 1.0
+                r[self.x_slice(i)] -= self.A[j]
+                r[self.u_index(i)] = -self.B[j]
+                row(r, self.B[j] * dist, self.B[j] * dist, 5)
+        for i in range(N):                                   # input box
+            r = np.zeros(nw)
+            r[self.u_index(i)] = 1.0
+            row(r, ax.input_lo, ax.input_hi)
+        smin, smax = ax.state_min + self.margin, ax.state_max - self.margin
+        for i in range(1, N + 1):                            # state box on x_1..x_N
+            for j in range(n):
+                if np.isfinite(smin[j]) or np.isfinite(smax[j]):
+                    r = np.zeros(nw)
+                    r[i * n + j] = 1.0
+                    row(r, smin[j], smax[j])
+        Hf, hf = ax.Xf.Xf.H, ax.Xf.Xf.h
+        for k in range(len(hf)):                             # Hf (x_N - xs) <= hf
+            r = np.zeros(nw)
+            r[self.x_slice(N)] = Hf[k]
+            row(r, -np.inf, hf[k] + Hf[k] @ xs)
+        return H, f, np.array(rows), _finite(hi), _finite(lo), np.array(sense, dtype=np.intc)
+
+    def solve(self, x0, xs, us, dist):
+        """(states (N+1, n), inputs (N,), exitflag)."""
+        w, _, flag, _ = daqp.solve(*self.problem(x0, xs, us, dist), **EXACT)
+        w = np.array(w)
+        return w[:self.nx].reshape(self.N + 1, self.n), w[self.nx:], flag
+
+    def rollout(self, x0, u, dist):
+        X = [np.array(x0, dtype=float)]
+        for ui in u:
+            X.append(self.A @ X[-1] + self.B * (ui + dist))
+        return np.array(X)
+
+    def cost(self, X, u, xs, us):
+        ax = self.ax
+        E = X - xs
+        return float(sum(e @ ax.Q @ e for e in E[:-1]) + ax.R * np.sum((u - us) ** 2)
+                     + E[-1] @ ax.P @ E[-1])
+
+    def violation(self, X, u, xs):
+        """Largest violation of the inequality constraints by a trajectory (0 if feasible)."""
+        ax = self.ax
+        smin, smax = ax.state_min + self.margin, ax.state_max - self.margin
+        v = [np.max(u - ax.input_hi), np.max(ax.input_lo - u),
+             np.max(X[1:] - smax), np.max(smin - X[1:]),
+             np.max(ax.Xf.Xf.H @ (X[-1] - xs) - ax.Xf.Xf.h)]
+        return max(0.0, *v)
+
+    def active(self, X, u, xs):
+        """Which constraint groups are active (slack < TOL_ACTIVE) at a trajectory."""
+        ax = self.ax
+        smin, smax = ax.state_min + self.margin, ax.state_max - self.margin
+        return {
+            "input": bool(np.any(u > ax.input_hi - TOL_ACTIVE) or np.any(u < ax.input_lo + TOL_ACTIVE)),
+            "state": bool(np.any(X[1:] > smax - TOL_ACTIVE) or np.any(X[1:] < smin + TOL_ACTIVE)),
+            "terminal": bool(np.any(ax.Xf.Xf.H @ (X[-1] - xs) > ax.Xf.Xf.h - TOL_ACTIVE)),
+        }
+
+
+def condensed_inputs(ax, x0, xs, us, c):
+    """Input sequence of a condensed solution: du_i = K dx_i + c_i on the model dx+ = A dx + B du."""
+    dx = np.asarray(x0 - xs, dtype=float)
+    u = []
+    for ci in c:
+        du = float(ax.K[0] @ dx) + ci
+        u.append(us + du)
+        dx = ax.sub.A @ dx + ax.sub.B[:, 0] * du
+    return np.array(u)
+
+
+def draw(ax, rng, k, d_max):
+    """Sample k: a target (regulation for the first five, else random ref and, on z, random d)
+    and a measured state around it. Three draws in four lie at a random fraction of SCALES; every
+    fourth lies on a random ray from xs at 98 % of the distance where the condensed QP becomes
+    infeasible (found by bisection), where the input and terminal constraints bind."""
+    if k < 5:
+        ref, dist = 0.0, 0.0
+    else:
+        ref = rng.uniform(-np.pi, np.pi) if ax.name == "yaw" else rng.uniform(-3.0, 3.0)
+        dist = rng.uniform(-d_max, d_max) if ax.name == "z" else 0.0
+    xs, us, _ = ax.target(ref, dist)
+    ray = rng.normal(size=ax.qp.n) * np.array(SCALES[ax.name])
+    if k % 4 != 3:
+        return xs + rng.uniform(0.05, 1.0) * ray, xs, us, dist
+    lo, hi = 0.0, 1.0
+    while solve_condensed(ax, xs + hi * ray, xs, us)[1] == DAQP_OPTIMAL and hi < 1e3:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if solve_condensed(ax, xs + mid * ray, xs, us)[1] == DAQP_OPTIMAL:
+            lo = mid
+        else:
+            hi = mid
+    return xs + 0.98 * lo * ray, xs, us, dist
+
+
+def test_reference_solver_sanity():
+    """DAQP as used here: an equality-constrained QP gives its analytic optimum to 1e-12, and a
+    contradictory pair of rows is reported DAQP_INFEASIBLE (the flag the tests below rely on)."""
+    H, f = np.diag([2.0, 4.0]), np.array([-2.0, 0.0])
+    A = np.array([[1.0, 1.0], [1.0, 0.0]])
+    x, _, flag, _ = daqp.solve(H, f, A, np.array([1.0, BIG]), np.array([1.0, -BIG]),
+                               np.array([5, 0], dtype=np.intc), **EXACT)
+    # min (x1 - 1)^2 + 2 x2^2 s.t. x1 + x2 = 1  ->  x = (1, 0)
+    assert flag == DAQP_OPTIMAL
+    assert np.allclose(x, [1.0, 0.0], atol=1e-12)
+    _, _, flag, _ = daqp.solve(H, f, A, np.array([1.0, -1.0]), np.array([1.0, -BIG]),
+                               np.array([5, 0], dtype=np.intc), **EXACT)
+    assert flag == DAQP_OPTIMAL      # x1 <= -1 with x1 + x2 = 1 is still feasible
+    _, _, flag, _ = daqp.solve(H, f, A[[1, 1]], np.array([-1.0, BIG]), np.array([-BIG, 0.0]),
+                               np.zeros(2, dtype=np.intc), **EXACT)
+    assert flag == DAQP_INFEASIBLE   # x1 <= -1 and x1 >= 0
+
+
+@pytest.mark.parametrize("a", AXES)
+def test_condensed_equals_sparse(d, a):
+    """Scenario: on axis `a`, SAMPLES feasible measured states around random targets (regulation
+    included; z with random d in [-d_max, d_max]), drawn at random distances so that some samples
+    are unconstrained and many hit the input, state (x, y) and terminal constraints.
+
+    Properties, each solved exactly by DAQP:
+    - feasibility agrees on every draw (feasible and infeasible ones);
+    - the applied input MpcQp.first_input(theta, c) equals the sparse u_0, and the whole input
+      sequence rebuilt from c (du_i = K dx_i + c_i) equals the sparse u_0..u_{N-1}, to 1e-6
+      (the solutions are unique: both Hessians are positive definite in the inputs);
+    - the condensed trajectory satisfies every sparse constraint (to 1e-8), the sparse solution
+      mapped to c satisfies every condensed row (to 1e-8), and the sparse cost of both
+      trajectories agrees to 1e-8 relative, as does the condensed cost dx0'P dx0 + (R + B'PB)|c|^2;
+    - with no constraint active the condensed optimum is c = 0 (the MPC is the LQR law), to 1e-9.
+    Non-vacuity: at least 10 samples have an active input constraint, at least 5 an active
+    terminal constraint, on x and y at least 10 an active state constraint, and at least 5 none.
+    """
+    ax = d.axes[a]
+    qp = ax.qp
+    sp = Sparse(d, ax)
+    rng = np.random.default_rng(list(AXES).index(a) + 11)
+    d_max = d.config.observer.d_max
+    counts = {"input": 0, "state": 0, "terminal": 0, "none": 0}
+    feasible = tried = 0
+    B = ax.sub.B
+    weight = float(ax.R + (B.T @ ax.P @ B)[0, 0])
+    while feasible < SAMPLES:
+        tried += 1
+        assert tried < 2000, f"only {feasible} feasible draws in {tried}"
+        x0, xs, us, dist = draw(ax, rng, tried - 1, d_max)
+        c, flag_c = solve_condensed(ax, x0, xs, us)
+        X, u, flag_s = sp.solve(x0, xs, us, dist)
+        assert flag_c in (DAQP_OPTIMAL, DAQP_INFEASIBLE) and flag_s in (DAQP_OPTIMAL, DAQP_INFEASIBLE)
+        assert flag_c == flag_s, f"feasibility differs at x0={x0}, xs={xs}: {flag_c} vs {flag_s}"
+        if flag_c != DAQP_OPTIMAL:
+            continue
+        feasible += 1
+        theta = qp.theta(x0, xs, us)
+        assert abs(qp.first_input(theta, c) - u[0]) < TOL_INPUT
+        u_c = condensed_inputs(ax, x0, xs, us, c)
+        assert np.abs(u_c - u).max() < TOL_INPUT
+        # feasibility across formulations
+        X_c = sp.rollout(x0, u_c, dist)
+        assert sp.violation(X_c, u_c, xs) < 1e-8
+        dx = X - xs
+        c_s = (u - us) - dx[:-1] @ ax.K[0]
+        _, l, up = qp.vectors(x0, xs, us)
+        Ac = qp.A @ c_s
+        assert np.all(Ac <= up + 1e-8) and np.all(Ac >= l - 1e-8)
+        # costs
+        J_s = sp.cost(X, u, xs, us)
+        scale = max(1.0, J_s)
+        assert abs(sp.cost(X_c, u_c, xs, us) - J_s) < TOL_COST * scale
+        J_c = float((x0 - xs) @ ax.P @ (x0 - xs) + weight * c @ c)
+        assert abs(J_c - J_s) < TOL_COST * scale
+        act = sp.active(X, u, xs)
+        for key, on in act.items():
+            counts[key] += on
+        if not any(act.values()):
+            counts["none"] += 1
+            assert np.abs(c).max() < 1e-9
+    assert counts["input"] >= 10 and counts["terminal"] >= 5 and counts["none"] >= 5, counts
+    if qp.rows["state"][1] > qp.rows["state"][0]:
+        assert counts["state"] >= 10, counts
+
+
+@pytest.mark.parametrize("a", AXES)
+def test_far_state_is_infeasible_in_both(d, a):
+    """Scenario: the output (px, py, pz or yaw) 50 units from a zero target, at rest. With N = 20
+    inputs inside the box nothing can bring the state into Xf, so both formulations must be
+    infeasible: DAQP reports DAQP_INFEASIBLE (an exact certificate, no tolerance) on each."""
+    ax = d.axes[a]
+    xs, us, _ = ax.target(0.0, 0.0)
+    x0 = np.zeros(ax.qp.n)
+    x0[int(np.argmax(ax.sub.C[0]))] = 50.0
+    _, flag_c = solve_condensed(ax, x0, xs, us)
+    _, _, flag_s = Sparse(d, ax).solve(x0, xs, us, 0.0)
+    assert flag_c == DAQP_INFEASIBLE
+    assert flag_s == DAQP_INFEASIBLE
