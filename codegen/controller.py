@@ -128,6 +128,7 @@ class ReferenceController:
         self.xhat = np.zeros(3)           # [vz, pz, d]
         self.xhat_valid = False           # initialized from the first good measurement
         self.us_last = {a: 0.0 for a in AXES}
+        self.last_theta = {}              # axis -> QP parameters [x0, xs, us] of its last solve
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -146,6 +147,7 @@ class ReferenceController:
         self.us_last[a] = us if status == st.SOLVED else self.us_last[a]
         if status != st.SOLVED:
             return fallback(d, ax, xa, xs, us), status, 0
+        self.last_theta[a] = ax.qp.theta(xa, xs, us)
         q, l, u = ax.qp.vectors(xa, xs, us)
         solver = self.solvers[a]
         solver.update(q=q, l=l, u=u)

@@ -1,0 +1,92 @@
+"""SPEC §5 on the nonlinear plant, for the Python reference controller and the generated C (float).
+
+Tolerances: settling within 8 s (SPEC); roll/pitch within 0.035 + 1e-4 rad (SPEC: solver tolerance
+may exceed the 2° bound by that much); rotor commands inside [0, 1.5] exactly (the C clips).
+"""
+import numpy as np
+import pytest
+
+from codegen.model import IDX
+from firmware_sim.scenario import MPC_PATH_CORNERS
+
+CONTROLLERS = ("python", "c-float")
+ANGLE_BOUND = 0.035 + 1e-4
+R1 = [f"r1_{a}_{s}" for a in ("x", "y", "z", "yaw") for s in ("pos", "neg")]
+T1 = ["t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all"]
+MOVING = {"r1_x": ["x"], "r1_y": ["y"], "r1_z": ["z"], "r1_yaw": ["yaw"], "t1_x": ["x"], "t1_y": ["y"],
+          "t1_z": ["z"], "t1_yaw": ["yaw"], "t1_all": ["x", "y", "z", "yaw"]}
+
+
+def constraints_hold(m):
+    return (m["rotor_min"] >= 0.0 and m["rotor_max"] <= 1.5
+            and m["max_abs_roll_rad"] <= ANGLE_BOUND and m["max_abs_pitch_rad"] <= ANGLE_BOUND)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("name", R1 + T1)
+def test_regulation_and_tracking_settle_within_8s(fly, controller, name):
+    """R1/T1: every moving axis settles within 8 s, every axis ends settled, constraints hold, and
+    at least 95% of the axis solves succeed (the fallback is a safety net, not the controller)."""
+    _, m = fly(controller, name)
+    for axis in MOVING[name.rsplit("_", 1)[0] if name.startswith("r1") else name]:
+        t = m["settling_time_s"][axis]
+        assert t is not None and t <= 8.0, f"{axis} settles at {t}"
+    assert all(v is not None for v in m["settling_time_s"].values())
+    assert constraints_hold(m)
+    assert m["status_counts"]["solved"] >= 0.95 * 4 * m["steps"]
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_seed_report_settling_times_are_met(fly, controller):
+    """The seed report reached 6 s for x, y and 5 s for z, yaw in regulation; we do at least as well."""
+    for name, axis, bound in [("r1_x_neg", "x", 6.0), ("r1_y_neg", "y", 6.0), ("r1_z_neg", "z", 5.0),
+                              ("r1_yaw_neg", "yaw", 5.0)]:
+        assert fly(controller, name)[1]["settling_time_s"][axis] <= bound
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_path_reaches_every_corner(fly, controller):
+    """P1: the quad passes within 20 cm of every corner of the "MPC" path, constraints hold.
+
+    The reference moves on after 1.7-3.4 s per corner (arc-length timing), and with tilt <= 2° the
+    acceleration is <= 0.34 m/s^2, so a corner 0.5 m away cannot be reached exactly in that time:
+    the quad cuts corners by ~10-15 cm. 20 cm still tells a drawn letter from a smeared one
+    (segments are 0.5-1 m long)."""
+    run, m = fly(controller, "p1_path")
+    xy = run.x[:, [IDX["px"], IDX["py"]]]
+    dist = np.array([np.min(np.linalg.norm(xy - c, axis=1)) for c in MPC_PATH_CORNERS[1:-1]])
+    assert dist.max() < 0.2, dist
+    # The last corner becomes the reference 1 m away, 2.6 s before the run ends at 200 samples:
+    # the quad must have covered most of that last metre.
+    assert np.linalg.norm(xy[-1] - MPC_PATH_CORNERS[-1]) < 0.25
+    assert constraints_hold(m)
+    assert m["status_counts"]["solved"] >= 0.95 * 4 * m["steps"]
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_offset_free_z_on_a_step(fly, controller):
+    """D1 on T1: with a -0.1 rotor bias z settles with abs(offset) < 1 mm when the estimator is on,
+    and keeps a large offset (> 1 cm) when it is off, so the estimator is what removes it."""
+    _, on = fly(controller, "d1_t1_z")
+    _, off = fly(controller, "d1_t1_z_noest")
+    assert on["final_error"]["z"] < 1e-3
+    assert on["settling_time_s"]["z"] is not None and on["settling_time_s"]["z"] <= 8.0
+    assert off["final_error"]["z"] > 1e-2
+    _, all_on = fly(controller, "d1_t1_all")
+    assert all_on["final_error"]["z"] < 1e-3 and constraints_hold(all_on)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_offset_free_z_on_the_path(fly, controller):
+    """D1 on P1: the z error with bias and estimator stays within 1 mm of the z error of the same
+    controller without bias, once the observer has converged (poles 0.4-0.6: t >= 8 s). Without the
+    estimator the bias costs centimetres."""
+    biased, _ = fly(controller, "d1_path")
+    clean, _ = fly(controller, "p1_path_est")
+    noest, _ = fly(controller, "d1_path_noest")
+    z, r = IDX["pz"], 2
+    e_biased = biased.x[:, z] - biased.ref[:, r]
+    e_clean = clean.x[:, z] - clean.ref[:, r]
+    after = biased.t >= 8.0
+    assert np.abs(e_biased - e_clean)[after].max() < 1e-3
+    assert np.abs((noest.x[:, z] - noest.ref[:, r]) - e_clean)[after].min() > 1e-2
