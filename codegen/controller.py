@@ -129,6 +129,7 @@ class ReferenceController:
         self.xhat_valid = False           # initialized from the first good measurement
         self.us_last = {a: 0.0 for a in AXES}
         self.last_theta = {}              # axis -> QP parameters [x0, xs, us] of its last solve
+        self.last_v = {}                  # axis -> input applied from its last successful solve
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -156,6 +157,7 @@ class ReferenceController:
         if status == st.SOLVED:
             v = ax.qp.first_input(ax.qp.theta(xa, xs, us), res.x)
             if math.isfinite(v):
+                self.last_v[a] = v
                 return v, status, int(res.info.iter)
             status = st.SOLVER_ERROR
         # An unsolved iterate is no warm start: begin the next solve from zero.

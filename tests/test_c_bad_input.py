@@ -1,0 +1,134 @@
+"""Bad input through the C API (float build, as flown): every call answers with a status and a
+finite command inside the rotor limits, rejected calls leave the observer alone, and good input
+brings every axis back to solved."""
+import math
+
+import numpy as np
+import pytest
+
+from codegen import status as st
+from codegen.model import IDX
+from firmware_sim.c_controller import CController, generated_dir
+
+HOVER = np.zeros(12)
+REF0 = np.zeros(4)
+REF_AXIS = {0: "x", 1: "y", 2: "z", 3: "yaw"}
+STATE_AXIS = {"wy": 0, "pitch": 0, "vx": 0, "px": 0, "wx": 1, "roll": 1, "vy": 1, "py": 1,
+              "vz": 2, "pz": 2, "wz": 3, "yaw": 3}
+
+
+@pytest.fixture
+def ctl(default_design):
+    c = CController(generated_dir(default_design.config, "float"))
+    c.reset()
+    return c
+
+
+def safe(r):
+    return bool(np.all(np.isfinite(r.u)) and np.all(r.u >= 0.0) and np.all(r.u <= 1.5))
+
+
+def biased_warmup(ctl, steps=10):
+    """Drive the observer away from zero: a state that keeps pz below its reference."""
+    x = HOVER.copy()
+    x[IDX["pz"]] = -0.05
+    for _ in range(steps):
+        r = ctl.step(x, REF0)
+    assert abs(r.d_hat) > 1e-4
+    return r.d_hat
+
+
+def recover(ctl, calls=30):
+    for _ in range(calls):
+        r = ctl.step(HOVER, REF0)
+        assert safe(r)
+    return r
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("state", sorted(IDX, key=IDX.get))
+def test_non_finite_state_entry(ctl, bad, state):
+    """NaN/±Inf in one state: that axis reports BAD_INPUT, the others still solve, the command is
+    safe, d_hat is untouched when the z axis is the bad one; then recovery."""
+    d0 = biased_warmup(ctl)
+    x = HOVER.copy()
+    x[IDX[state]] = bad
+    r = ctl.step(x, REF0)
+    axis = STATE_AXIS[state]
+    assert safe(r)
+    assert r.status[axis] == st.BAD_INPUT
+    assert all(r.status[a] != st.BAD_INPUT for a in range(4) if a != axis)
+    if axis == 2:
+        assert r.d_hat == d0
+    assert list(recover(ctl).status) == [st.SOLVED] * 4
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e6, -1e6])
+@pytest.mark.parametrize("entry", range(4))
+def test_bad_reference_entry(ctl, bad, entry):
+    """A non-finite or absurd (1e6 m / rad) reference entry is rejected on its axis only."""
+    d0 = biased_warmup(ctl)
+    ref = REF0.copy()
+    ref[entry] = bad
+    r = ctl.step(HOVER, ref)
+    assert safe(r) and r.status[entry] == st.BAD_INPUT
+    if entry == 2:
+        assert r.d_hat == d0
+    assert list(recover(ctl).status) == [st.SOLVED] * 4
+
+
+@pytest.mark.parametrize("state, value", [("px", 50.0), ("py", -50.0), ("pz", 50.0), ("roll", 1.0),
+                                          ("pitch", -1.0), ("yaw", 30.0), ("vx", 10.0), ("wz", 5.0)])
+def test_state_far_outside_the_feasible_set(ctl, state, value):
+    """Finite but infeasible (e.g. 50 m from the target, 1 rad roll): a non-solved status on that
+    axis with the saturated-LQR fallback, a safe command, and recovery once back near hover.
+    (Yaw and z have no state constraints: a far yaw is just a turn, which must solve.)"""
+    x = HOVER.copy()
+    x[IDX[state]] = value
+    r = ctl.step(x, REF0)
+    assert safe(r)
+    axis = STATE_AXIS[state]
+    if state in ("yaw",):
+        assert r.status[axis] == st.SOLVED
+    elif state in ("px", "py", "pz", "roll", "pitch", "vx", "wz"):
+        assert r.status[axis] in (st.PRIMAL_INFEASIBLE, st.MAX_ITER)
+    assert list(recover(ctl).status) == [st.SOLVED] * 4
+
+
+def test_alternating_bad_and_good_calls(ctl):
+    """Bad, good, bad, good ...: never an undefined answer; d_hat only moves on good z input."""
+    rng = np.random.default_rng(1)
+    biased_warmup(ctl)
+    last_d = None
+    for k in range(200):
+        x = HOVER + rng.normal(scale=0.01, size=12)
+        ref = REF0.copy()
+        bad = k % 2 == 0
+        if bad:
+            choice = rng.integers(4)
+            if choice == 0:
+                x[rng.integers(12)] = math.nan
+            elif choice == 1:
+                ref[rng.integers(4)] = math.inf
+            elif choice == 2:
+                x[IDX["pz"]] = -math.inf
+            else:
+                ref[2] = 1e6
+        r = ctl.step(x, ref)
+        assert safe(r)
+        assert all(s in st.NAMES for s in r.status)
+        z_bad = not (np.isfinite(x[IDX["pz"]]) and np.isfinite(x[IDX["vz"]]) and abs(ref[2]) < 1e3)
+        if z_bad and last_d is not None:
+            assert r.d_hat == last_d
+        last_d = r.d_hat
+    assert list(recover(ctl).status) == [st.SOLVED] * 4
+
+
+def test_far_but_plausible_reference_flies_the_fallback_towards_it(ctl, default_design):
+    """A reference 50 m away is plausible but unreachable within the horizon: the x axis reports
+    infeasible and applies the saturated LQR with its position error clamped, i.e. it accelerates
+    towards the target without exceeding the input box."""
+    r = ctl.step(HOVER, np.array([50.0, 0, 0, 0]))
+    assert r.status[0] == st.PRIMAL_INFEASIBLE and safe(r)
+    v_x = (r.u[2] - r.u[0]) / 2
+    assert 0 < v_x <= default_design.axes["x"].input_hi + 1e-6

@@ -1,0 +1,142 @@
+"""generated/: deterministic, pinned by the committed manifest, atomic, self-contained, boring C."""
+import hashlib
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from codegen import emit
+from codegen.config import load_config
+from codegen.emit import generate
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMITTED = ROOT / "generated" / "manifest.json"
+STANDARD_HEADERS = {"stddef.h", "stdint.h", "math.h"}
+
+
+@pytest.fixture(scope="module")
+def trees(tmp_path_factory):
+    """Two float generations and one double generation of the default config."""
+    base = tmp_path_factory.mktemp("gen")
+    cfg = load_config()
+    return {"a": (base / "a", generate(cfg, base / "a")), "b": (base / "b", generate(cfg, base / "b")),
+            "double": (base / "d", generate(cfg, base / "d", "double"))}
+
+
+def test_generation_is_byte_identical(trees):
+    (a, ma), (b, mb) = trees["a"], trees["b"]
+    assert ma == mb
+    for rel in ma["files"]:
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    assert (a / "manifest.json").read_bytes() == (b / "manifest.json").read_bytes()
+
+
+def test_committed_manifest_pins_the_generation(trees):
+    """Regenerating the default config reproduces every hash of the committed manifest."""
+    committed = json.loads(COMMITTED.read_text())
+    folder, manifest = trees["a"]
+    assert manifest["files"] == committed["files"]
+    assert manifest["config_hash"] == committed["config_hash"] == load_config().hash
+    for rel, entry in committed["files"].items():
+        assert hashlib.sha256((folder / rel).read_bytes()).hexdigest() == entry["sha256"]
+
+
+def test_no_paths_or_timestamps(trees):
+    folder, manifest = trees["a"]
+    for rel in manifest["files"]:
+        text = (folder / rel).read_text()
+        assert str(folder) not in text and "/work/" not in text, rel
+        assert not re.search(r"20\d\d-\d\d-\d\d|\d\d:\d\d:\d\d", text), rel
+
+
+def test_manifest_contents(trees):
+    _, m = trees["a"]
+    assert m["real"] == "float" and set(m["tools"]) == set(emit.PINNED)
+    assert m["qp"]["x"] == {"variables": 20, "constraints": 73, "nnz_A": m["qp"]["x"]["nnz_A"]}
+    assert all(f["bytes"] > 0 and len(f["sha256"]) == 64 for f in m["files"].values())
+
+
+def test_header_names_are_unique_and_public_header_is_standard_only(trees):
+    folder, _ = trees["a"]
+    names = [p.name for p in folder.rglob("*.h")]
+    assert len(names) == len(set(names))
+    includes = re.findall(r'#include\s*[<"]([^>"]+)[>"]', (folder / "quad_mpc.h").read_text())
+    assert set(includes) <= STANDARD_HEADERS
+    text = (folder / "quad_mpc.h").read_text()
+    assert "typedef float quad_real;" in text and "not reentrant" in text.replace("NOT", "not")
+    assert "typedef double quad_real;" in (trees["double"][0] / "quad_mpc.h").read_text()
+
+
+@pytest.mark.parametrize("which", ["a", "double"])
+def test_glue_compiles_clean(trees, which, tmp_path):
+    folder, _ = trees[which]
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion" if which == "a" else "-Wshadow",
+                    "-pedantic", "-O2", f"-I{folder}", f"-I{folder}/osqp", f"-I{folder}/osqp/inc/public", "-c",
+                    str(folder / "quad_mpc.c"), "-o", str(tmp_path / "q.o")], check=True)
+
+
+def test_makefile_builds_a_copy_with_gcc_alone(trees, tmp_path):
+    """The folder copied elsewhere builds libquad_mpc.a with make + gcc; a user program links with -lm
+    only, steps once from hover, and gets hover back (every axis solved)."""
+    folder, _ = trees["a"]
+    copy = tmp_path / "drop_in"
+    shutil.copytree(folder, copy)
+    subprocess.run(["make", "-s", "-C", str(copy), "CFLAGS=-O2"], check=True, capture_output=True)
+    lib = copy / "build" / "libquad_mpc.a"
+    assert lib.exists()
+    main = tmp_path / "main.c"
+    main.write_text(
+        '#include "quad_mpc.h"\n'
+        "int main(void) {\n"
+        "  quad_real x[12] = {0}, ref[4] = {0}, u[4];\n"
+        "  quad_mpc_info info;\n"
+        "  quad_mpc_init();\n"
+        "  int r = quad_mpc_step(x, ref, u, &info);\n"
+        "  for (int i = 0; i < 4; i++) if (!(u[i] > 0.70f && u[i] < 0.701f)) return 10 + i;\n"
+        "  return r;\n"
+        "}\n")
+    exe = tmp_path / "main"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", f"-I{copy}", str(main), str(lib), "-lm",
+                    "-o", str(exe)], check=True)
+    assert subprocess.run([str(exe)]).returncode == 0
+
+
+def test_no_heap_no_stdio(trees, tmp_path):
+    """The library references no allocator and no stdio: nothing but libm and memset/memcpy."""
+    folder, _ = trees["a"]
+    build = tmp_path / "b"
+    subprocess.run(["make", "-s", "-C", str(folder), f"BUILD={build}"], check=True, capture_output=True)
+    # one relocatable object of the whole library: what it still needs from outside
+    subprocess.run(["ld", "-r", "--whole-archive", str(build / "libquad_mpc.a"), "-o", str(build / "all.o")],
+                   check=True)
+    undefined = subprocess.run(["nm", "-u", str(build / "all.o")], check=True, capture_output=True,
+                               text=True).stdout
+    symbols = {line.split()[-1] for line in undefined.splitlines() if line.strip()}
+    forbidden = {"malloc", "calloc", "realloc", "free", "printf", "fprintf", "puts", "putchar", "sprintf"}
+    assert not symbols & forbidden
+    assert symbols <= {"memset", "memcpy", "fmodf", "fmod", "fabsf", "fabs", "sqrtf", "sqrt"}, symbols
+
+
+def test_failed_generation_leaves_previous_output(tmp_path, monkeypatch):
+    out = tmp_path / "gen"
+    cfg = load_config()
+    generate(cfg, out)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(emit, "render_context", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        generate(load_config(overrides={"axes": {"x": {"N": 10}}}), out)
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    assert [p.name for p in tmp_path.iterdir()] == ["gen"]     # no temporary folder left behind
+
+
+def test_bad_real_type(tmp_path):
+    with pytest.raises(ValueError, match="float' or 'double"):
+        generate(load_config(), tmp_path / "g", "half")

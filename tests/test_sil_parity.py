@@ -1,0 +1,91 @@
+"""The generated C against the Python reference controller, and both against the exact QP optimum.
+
+Lockstep: the Python controller flies the scenario; at every sample the C controllers receive the
+same state and reference (each keeps its own warm starts and observer, fed its own command).
+"""
+import daqp
+import numpy as np
+import pytest
+
+from codegen.config import AXES
+from codegen.controller import ReferenceController
+from codegen.model import split
+from firmware_sim.c_controller import CController, generated_dir
+from firmware_sim.plant import Plant
+from firmware_sim.scenario import load_scenario
+from conftest import SCENARIOS
+
+SCENARIOS_CHECKED = ("p1_path", "d1_path", "d1_t1_all")
+
+
+def exact_first_input(qp, theta):
+    """v_0 at the exact optimum of the axis QP for parameters theta (DAQP, dual active set)."""
+    t = theta
+    l, u = qp.Ml @ t + qp.cl, qp.Mu @ t + qp.cu
+    x, _, flag, _ = daqp.solve(qp.P, qp.Mq @ t, qp.A, np.minimum(u, 1e30), np.maximum(l, -1e30),
+                               np.zeros(qp.nc, dtype=np.int32), primal_tol=1e-10)
+    assert flag == 1
+    return qp.first_input(t, x)
+
+
+@pytest.fixture(scope="module")
+def lockstep(default_design):
+    d = default_design
+    c_double = CController(generated_dir(d.config, "double"))
+    c_float = CController(generated_dir(d.config, "float"))
+    out = {}
+    for name in SCENARIOS_CHECKED:
+        sc = load_scenario(SCENARIOS / f"{name}.toml")
+        py = ReferenceController(d)
+        for ctl in (py, c_double, c_float):
+            ctl.reset()
+            ctl.set_estimator(sc.estimator_enabled)
+        plant = Plant(d.config.plant, d.config.Ts, rotor_bias=sc.rotor_bias)
+        x = sc.x0_vector()
+        rows = []
+        for k in range(round(sc.duration_s / d.config.Ts)):
+            ref = sc.reference(k * d.config.Ts)
+            rp = py.step(x, ref)
+            err = {a: abs(py.last_v[a] - exact_first_input(d.axes[a].qp, py.last_theta[a]))
+                   for a, s in zip(AXES, rp.status) if s == 0}
+            rows.append((rp, c_double.step(x, ref), c_float.step(x, ref), err))
+            x = plant.step(x, rp.u)
+        out[name] = rows
+    return out
+
+
+@pytest.mark.parametrize("name", SCENARIOS_CHECKED)
+def test_double_build_equals_python(lockstep, name):
+    """Same data, settings and warm starts: rotor commands agree to 1e-6 at every step, statuses
+    and iteration counts are identical, and so is the disturbance estimate (to 1e-9)."""
+    for rp, rd, _, _ in lockstep[name]:
+        assert np.abs(rp.u - rd.u).max() <= 1e-6
+        assert list(rp.status) == list(rd.status)
+        assert list(rp.iterations) == list(rd.iterations)
+        assert abs(rp.d_hat - rd.d_hat) <= 1e-9
+
+
+@pytest.mark.parametrize("name", SCENARIOS_CHECKED)
+def test_float_build_stays_close(lockstep, name):
+    """Single precision: rotor commands within 1e-3 of the double-precision reference at every step."""
+    worst = max(np.abs(rp.u - rf.u).max() for rp, _, rf, _ in lockstep[name])
+    assert worst <= 1e-3
+
+
+def test_parity_covers_binding_constraints_and_the_observer(lockstep, default_design):
+    """The checked steps include solves where the input or pitch/roll bound binds (commands at the
+    x/y box edge) and a converged, non-zero disturbance estimate."""
+    rows = lockstep["d1_path"]
+    v = np.array([list(split(default_design.config.plant, rp.u).values()) for rp, _, _, _ in rows])
+    assert np.isclose(np.abs(v[:, 0]), 0.3, atol=1e-4).any() or np.isclose(np.abs(v[:, 1]), 0.3, atol=1e-4).any()
+    assert abs(rows[-1][0].d_hat + 0.1) < 1e-3
+
+
+@pytest.mark.parametrize("name", ("p1_path", "d1_path"))
+def test_first_input_is_accurate(lockstep, name):
+    """Parity is not accuracy: against the exact optimum of the same QP, the applied first input is
+    within p95 <= 1e-3 and max <= 2e-2 (subsystem input units) over every solved axis step."""
+    errs = np.array([e for _, _, _, err in lockstep[name] for e in err.values()])
+    assert len(errs) > 700
+    assert np.percentile(errs, 95) <= 1e-3
+    assert errs.max() <= 2e-2
