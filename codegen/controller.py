@@ -1,8 +1,9 @@
 """The Python reference controller: the four linear MPCs stepped exactly as the generated C steps them.
 
 One step, per axis: check the input, form the steady-state target (z with the disturbance estimate,
-yaw modulo 2π), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from its last
-solution, and apply the first input if and only if the solver reports solved. Anything else applies
+yaw modulo 2π), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from the last
+solution shifted one stage (MpcQp.shift), and apply the first input if and only if the solver
+reports solved. Anything else applies
 the saturated LQR fallback and reports why. Then merge into rotor commands (yaw gives way first
 when a rotor would leave its limits), clip, and feed the applied z input to the observer.
 
@@ -130,6 +131,7 @@ class ReferenceController:
         self.us_last = {a: 0.0 for a in AXES}
         self.last_theta = {}              # axis -> QP parameters [x0, xs, us] of its last solve
         self.last_v = {}                  # axis -> input applied from its last successful solve
+        self.plan = {}                    # axis -> (z, y) of its last successful solve
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -152,12 +154,16 @@ class ReferenceController:
         q, l, u = ax.qp.vectors(xa, xs, us)
         solver = self.solvers[a]
         solver.update(q=q, l=l, u=u)
+        if a in self.plan:
+            z_ws, y_ws = ax.qp.shift(*self.plan.pop(a))
+            solver.warm_start(x=z_ws, y=y_ws)
         res = solver.solve(raise_error=False)
         status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
         if status == st.SOLVED:
             v = ax.qp.first_input(ax.qp.theta(xa, xs, us), res.x)
             if math.isfinite(v):
                 self.last_v[a] = v
+                self.plan[a] = (res.x.copy(), res.y.copy())
                 return v, status, int(res.info.iter)
             status = st.SOLVER_ERROR
         # An unsolved iterate is no warm start: begin the next solve from zero.

@@ -62,6 +62,30 @@ class MpcQp:
         """The input applied now, v_0 = us + K dx0 + c_0, from the parameters and a QP solution."""
         return float(self.Kv @ theta + z[0])
 
+    @property
+    def state_rows_per_stage(self) -> int:
+        start, stop = self.rows["state"]
+        return (stop - start) // (self.N - 1) if self.N > 1 else 0
+
+    def shift(self, z: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Warm start for the next sample from this sample's solution (z (nz,), y (nc,)).
+
+        The plan moves one stage forward and its last stage is the terminal LQR law (z = 0), which
+        Xf keeps admissible: under the nominal model the shifted plan is feasible for the next QP.
+        Input and state-box multipliers move with their stage; terminal multipliers are kept.
+        """
+        zs = np.concatenate((z[1:], [0.0]))
+        ys = y.copy()
+        i0, i1 = self.rows["input"]
+        ys[i0:i1 - 1] = y[i0 + 1:i1]
+        ys[i1 - 1] = 0.0
+        per = self.state_rows_per_stage
+        if per:
+            s0, s1 = self.rows["state"]
+            ys[s0:s1 - per] = y[s0 + per:s1]
+            ys[s1 - per:s1] = 0.0
+        return zs, ys
+
     def theta(self, x0: np.ndarray, xs: np.ndarray, us: float) -> np.ndarray:
         return np.concatenate((x0, xs, [us]))
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from codegen.config import Config
 from codegen.controller import StepResult
-from codegen.emit import generate
+from codegen.emit import generate, generator_hash
 
 from .cbuild import BUILD, HOST_CFLAGS, ROOT, build_extension
 
@@ -31,13 +31,25 @@ void quad_mpc_set_estimator(int enabled);
 int quad_mpc_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info);
 double sil_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info,
                 int *result);
+double sil_axis_solve(int axis, const quad_real *l, const quad_real *u, int *iterations, int *status,
+                      quad_real *z0);
 """
 
 SHIM = """
-#define _POSIX_C_SOURCE 199309L
 #include <time.h>
 #include "quad_mpc.h"
-/* host-only: the step timed by a monotonic clock, in microseconds */
+#include "osqp.h"
+#include "x_workspace.h"
+#include "y_workspace.h"
+#include "z_workspace.h"
+#include "yaw_workspace.h"
+
+/* host-only timing: a monotonic clock around the call, in microseconds */
+static double elapsed_us(const struct timespec *a, const struct timespec *b)
+{
+    return (double)(b->tv_sec - a->tv_sec) * 1e6 + (double)(b->tv_nsec - a->tv_nsec) * 1e-3;
+}
+
 static double sil_step(const quad_real x[12], const quad_real ref[4], quad_real u[4],
                        quad_mpc_info *info, int *result)
 {
@@ -45,7 +57,23 @@ static double sil_step(const quad_real x[12], const quad_real ref[4], quad_real 
     clock_gettime(CLOCK_MONOTONIC, &a);
     *result = quad_mpc_step(x, ref, u, info);
     clock_gettime(CLOCK_MONOTONIC, &b);
-    return (double)(b.tv_sec - a.tv_sec) * 1e6 + (double)(b.tv_nsec - a.tv_nsec) * 1e-3;
+    return elapsed_us(&a, &b);
+}
+
+/* benchmarks: one axis QP alone (new l, u; warm-started solve), as the step runs it */
+static double sil_axis_solve(int axis, const quad_real *l, const quad_real *u, int *iterations,
+                             int *status, quad_real *z0)
+{
+    OSQPSolver *solvers[4] = { &x_solver, &y_solver, &z_solver, &yaw_solver };
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    osqp_update_data_vec(solvers[axis], NULL, l, u);
+    osqp_solve(solvers[axis]);
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    *iterations = (int)solvers[axis]->info->iter;
+    *status = (int)solvers[axis]->info->status_val;
+    *z0 = solvers[axis]->solution->x[0];
+    return elapsed_us(&a, &b);
 }
 """
 
@@ -72,13 +100,15 @@ def load_library(gen_dir: Path):
     gen_dir = Path(gen_dir).resolve()
     lib = build_library(gen_dir)
     real = real_type(gen_dir)
-    return build_extension(f"quad_mpc_{real}", CDEF.format(real=real), SHIM, include_dirs=[gen_dir],
+    return build_extension(f"quad_mpc_{real}", CDEF.format(real=real), SHIM,
+                           include_dirs=[gen_dir, gen_dir / "osqp", gen_dir / "osqp" / "inc" / "public"],
                            objects=[lib])
 
 
 def generated_dir(config: Config, real: str) -> Path:
-    """Where the C of `config` lives: generated/ for the float build (regenerated when missing),
-    build/generated_double/<config hash> for a double variant (never touching generated/)."""
+    """Where the C of `config` lives: generated/ for the float build (generated when missing; `make
+    generate` refreshes it), build/generated_<real>/<config+generator hash> for other variants
+    (never touching generated/)."""
     if real == "float":
         manifest = GENERATED / "manifest.json"
         if not (GENERATED / "quad_mpc.c").exists():
@@ -88,7 +118,7 @@ def generated_dir(config: Config, real: str) -> Path:
             raise ValueError(f"generated/ holds config {got}, not {config.hash}: run "
                              "`quadmpc generate --config F` for this config first")
         return GENERATED
-    out = BUILD.parent / f"generated_{real}" / config.hash
+    out = BUILD.parent / f"generated_{real}" / f"{config.hash}-{generator_hash()}"
     if not (out / "manifest.json").exists():
         generate(config, out, real)
     return out

@@ -5,6 +5,7 @@ import pytest
 
 from codegen.config import load_config
 from codegen.design import design
+from codegen.emit import generate
 from firmware_sim.cli import make_controller
 from firmware_sim.metrics import compute_metrics
 from firmware_sim.runner import run_scenario
@@ -12,11 +13,17 @@ from firmware_sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
+# generated/manifest.json as committed, read before the session regenerates generated/
+COMMITTED_MANIFEST = (ROOT / "generated" / "manifest.json").read_text()
 
 
 @pytest.fixture(scope="session")
 def default_design():
-    return design(load_config())
+    """The default design, with generated/ regenerated from the code under test (the C flown by the
+    tests is never a stale build)."""
+    cfg = load_config()
+    generate(cfg, ROOT / "generated")
+    return design(cfg)
 
 
 @pytest.fixture(scope="session")

@@ -11,9 +11,9 @@ import pytest
 from codegen import emit
 from codegen.config import load_config
 from codegen.emit import generate
+from conftest import COMMITTED_MANIFEST
 
 ROOT = Path(__file__).resolve().parent.parent
-COMMITTED = ROOT / "generated" / "manifest.json"
 STANDARD_HEADERS = {"stddef.h", "stdint.h", "math.h"}
 
 
@@ -36,7 +36,7 @@ def test_generation_is_byte_identical(trees):
 
 def test_committed_manifest_pins_the_generation(trees):
     """Regenerating the default config reproduces every hash of the committed manifest."""
-    committed = json.loads(COMMITTED.read_text())
+    committed = json.loads(COMMITTED_MANIFEST)
     folder, manifest = trees["a"]
     assert manifest["files"] == committed["files"]
     assert manifest["config_hash"] == committed["config_hash"] == load_config().hash

@@ -1,0 +1,404 @@
+"""Nonlinear MPC of SPEC §4: the problem, built once in CasADi, and the IPOPT reference controller.
+
+    min  sum_{k<N} (x_k - x_ref)' Q (x_k - x_ref) + (u_k - us)' R (u_k - us)  [+ w sum_k (s_k roll + s_k pitch)]
+    s.t. x_{k+1} = RK4(f, x_k, u_k, h),  x_0 = measured state,  u_min <= u_k <= u_max
+         [soft roll/pitch: abs(angle of x_k) <= limit + s_k, s_k >= 0, k = 1..N-1; off when w = 0]
+
+x_ref = [0..0, yaw at index 5, px py pz at 9..11] from ref = [px, py, pz, yaw]; the yaw reference is
+first moved to the equivalent nearest the measured yaw (SPEC §3: yaw compared modulo 2π). There is
+no terminal cost, so x_N enters nothing and is not a variable, and u_{N-1} (which only moves x_N)
+is at hover in every solution.
+
+Multiple shooting, one NLP for every solver that reads it (IPOPT here, the generated sqpmethod in
+codegen.emit_nmpc):
+
+    w = [u_0, x_1, u_1, x_2, ..., u_{N-2}, x_{N-1}, u_{N-1}, s_1 .. s_{N-1} (soft limits only)]
+    g = [x_{k+1} - RK4(x_k, u_k), k = 0..N-2;  angle - s <= limit, angle + s >= -limit (soft only)]
+    p = [x_0 (12), ref (4)]  with ref[3] already moved near x_0's yaw (nlp_parameter)
+
+The dynamics enter through `map` of one RK4 stage, so the derivatives (and the generated C) are
+loops over the stages rather than N copies of the RK4 expression.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import status as st
+from .config import Config, LimitsConfig, PlantConfig
+from .controller import StepResult
+from .model import dynamics_casadi, hover_input, wrap_angle
+
+NX, NU, NP = 12, 4, 16
+YAW, ROLL, PITCH = 5, 3, 4
+POSITION = slice(9, 12)
+
+# Solver settings that configs/default.toml [nmpc] does not carry yet; a key of that name in
+# [nmpc] overrides the default here.
+SOLVER_DEFAULTS = {
+    "qp_rho": 5.0,          # ADMM penalty of the RTI QP (rotor units): 3..10 converge in <= 35
+                            # iterations on N1 at N = 50, smaller values need hundreds
+    "qp_alpha": 1.6,        # ADMM over-relaxation
+    "qp_tol": 1e-4,         # ADMM primal and dual residual tolerance (rotor command units)
+    "qp_max_iter": 100,     # ADMM iteration cap per control step
+    "sqp_tol": 1e-8,        # KKT residual at which the generated sqpmethod counts as converged
+    "sqp_max_iter": 30,     # SQP iteration cap per control step
+    "ipopt_tol": 1e-8,
+    "ipopt_max_iter": 200,
+}
+
+
+@dataclass(frozen=True)
+class NmpcSolverSettings:
+    qp_rho: float
+    qp_alpha: float
+    qp_tol: float
+    qp_max_iter: int
+    sqp_tol: float
+    sqp_max_iter: int
+    ipopt_tol: float
+    ipopt_max_iter: int
+
+
+@dataclass(frozen=True, eq=False)
+class NmpcProblem:
+    """The NLP of SPEC §4 as numbers: everything the IPOPT reference and the generated C share."""
+    plant: PlantConfig
+    limits: LimitsConfig         # plausibility limits of the input check (config [limits])
+    N: int                       # number of inputs u_0..u_{N-1}
+    h: float                     # s, RK4 step of the prediction
+    Ts: float                    # s, control sample time (the warm start shifts by one stage per sample)
+    Q: np.ndarray                # (12,) diagonal state weight
+    R: np.ndarray                # (4,) diagonal input weight
+    us: float                    # hover rotor command
+    u_min: float                 # rotor limits
+    u_max: float
+    soft_weight: float           # exact-penalty weight of the soft roll/pitch limits; 0 = off
+    soft_limit: float            # rad
+    settings: NmpcSolverSettings
+
+    @property
+    def soft(self) -> bool:
+        return self.soft_weight > 0.0
+
+    @property
+    def nw(self) -> int:
+        """Number of NLP variables."""
+        return NU * self.N + NX * (self.N - 1) + (2 * (self.N - 1) if self.soft else 0)
+
+    @property
+    def ng(self) -> int:
+        """Number of NLP constraint rows."""
+        return NX * (self.N - 1) + (4 * (self.N - 1) if self.soft else 0)
+
+
+def solver_settings(config: Config) -> NmpcSolverSettings:
+    """Solver settings: SOLVER_DEFAULTS, overridden by same-named keys of config [nmpc]."""
+    tree = config.effective.get("nmpc", {})
+    values = {k: type(v)(tree.get(k, v)) for k, v in SOLVER_DEFAULTS.items()}
+    return NmpcSolverSettings(**values)
+
+
+def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
+    """The NMPC problem of config [nmpc]; N overrides the horizon (tests use short ones)."""
+    nm = config.nmpc
+    N = nm.N if N is None else int(N)
+    if N < 2:
+        raise ValueError(f"NMPC horizon N = {N}: need N >= 2 (one state variable at least)")
+    p = config.plant
+    return NmpcProblem(plant=p, limits=config.limits, N=N, h=nm.h, Ts=config.Ts,
+                       Q=np.full(NX, nm.Q), R=np.full(NU, nm.R), us=hover_input(p),
+                       u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
+                       soft_limit=nm.soft_angle_limit, settings=solver_settings(config))
+
+
+def rk4(plant: PlantConfig, h: float) -> ca.Function:
+    """One RK4 step of the SPEC §1 dynamics: 'quad_nmpc_rk4'(x[12], u[4]) -> x_next[12], h in s."""
+    f = dynamics_casadi(plant)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    k1 = f(x, u)
+    k2 = f(x + 0.5 * h * k1, u)
+    k3 = f(x + 0.5 * h * k2, u)
+    k4 = f(x + h * k3, u)
+    xn = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return ca.Function("quad_nmpc_rk4", [x, u], [xn], ["x", "u"], ["x_next"])
+
+
+def rk4_jacobian(plant: PlantConfig, h: float) -> ca.Function:
+    """'quad_nmpc_rk4_jac'(x[12], u[4]) -> (x_next[12], A[12x12], B[12x4]), A, B dense column-major."""
+    F = rk4(plant, h)
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    xn = F(x, u)
+    A = ca.densify(ca.jacobian(xn, x))
+    B = ca.densify(ca.jacobian(xn, u))
+    return ca.Function("quad_nmpc_rk4_jac", [x, u], [xn, A, B], ["x", "u"], ["x_next", "A", "B"])
+
+
+@dataclass(frozen=True, eq=False)
+class Nlp:
+    """The multiple-shooting NLP (layout in the module docstring) with its bounds."""
+    problem: NmpcProblem
+    nlp: dict                    # CasADi {'x', 'p', 'f', 'g'} (MX)
+    lbw: np.ndarray              # (nw,)
+    ubw: np.ndarray
+    lbg: np.ndarray              # (ng,)
+    ubg: np.ndarray
+    kkt: ca.Function             # 'quad_nmpc_kkt'(w, p, lam_w, lam_g) -> KKT residual (inf-norm)
+
+
+def _layout(prob: NmpcProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index arrays into w: U (N, 4), X (N-1, 12) (x_1..x_{N-1}), S (N-1, 2) (empty when not soft)."""
+    N = prob.N
+    stage = np.arange(N - 1)[:, None] * (NU + NX)
+    U = np.vstack((stage + np.arange(NU), [(N - 1) * (NU + NX) + np.arange(NU)]))
+    X = stage + NU + np.arange(NX)
+    base = NU * N + NX * (N - 1)
+    S = base + np.arange(2 * (N - 1)).reshape(N - 1, 2) if prob.soft else np.zeros((0, 2), int)
+    return U, X, S
+
+
+def build_nlp(prob: NmpcProblem) -> Nlp:
+    """The NLP of the module docstring for `prob`."""
+    N = prob.N
+    F = rk4(prob.plant, prob.h)
+    p = ca.MX.sym("p", NP)
+    Z = ca.MX.sym("z", NU + NX, N - 1)           # column k: [u_k; x_{k+1}], k = 0..N-2
+    u_last = ca.MX.sym("u_last", NU)
+    U = ca.horzcat(Z[:NU, :], u_last)             # (4, N)
+    X = Z[NU:, :]                                 # (12, N-1): x_1..x_{N-1}
+    Xall = ca.horzcat(p[:NX], X)                  # (12, N):   x_0..x_{N-1}
+    xref = ca.vertcat(ca.DM.zeros(YAW), p[15], ca.DM.zeros(9 - YAW - 1), p[12:15])
+    E = Xall - ca.repmat(xref, 1, N)
+    J = ca.sum2(ca.mtimes(ca.DM(prob.Q).T, E * E)) + ca.sum2(ca.mtimes(ca.DM(prob.R).T, (U - prob.us) ** 2))
+    g = [ca.vec(X - F.map(N - 1)(Xall[:, :N - 1], U[:, :N - 1]))]
+    w = [ca.vec(Z), u_last]
+    ng_dyn = NX * (N - 1)
+    lbg, ubg = [np.zeros(ng_dyn)], [np.zeros(ng_dyn)]
+    if prob.soft:
+        S = ca.MX.sym("s", 2, N - 1)
+        ang = X[ROLL:PITCH + 1, :]
+        J += prob.soft_weight * ca.sum1(ca.sum2(S))
+        g += [ca.vec(ang - S), ca.vec(ang + S)]
+        n = 2 * (N - 1)
+        lbg += [np.full(n, -np.inf), np.full(n, -prob.soft_limit)]
+        ubg += [np.full(n, prob.soft_limit), np.full(n, np.inf)]
+        w.append(ca.vec(S))
+    wv = ca.vertcat(*w)
+    gv = ca.vertcat(*g)
+    lbw = np.full(prob.nw, -np.inf)
+    ubw = np.full(prob.nw, np.inf)
+    iu, _, isl = _layout(prob)
+    lbw[iu.ravel()], ubw[iu.ravel()] = prob.u_min, prob.u_max
+    lbw[isl.ravel()] = 0.0
+    lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
+    nlp = {"x": wv, "p": p, "f": J, "g": gv}
+    return Nlp(prob, nlp, lbw, ubw, lbg, ubg, _kkt_function(nlp, lbw, ubw, lbg, ubg))
+
+
+def _kkt_function(nlp: dict, lbw, ubw, lbg, ubg) -> ca.Function:
+    """KKT residual max(stationarity, primal violation, complementarity), inf-norms, CasADi signs.
+
+    Multipliers as IPOPT and sqpmethod return them: lam > 0 on an active upper bound, < 0 on a
+    lower one. Complementarity is counted on finite bounds only.
+    """
+    w, p, g = nlp["x"], nlp["p"], nlp["g"]
+    lam_w = ca.MX.sym("lam_w", w.shape[0])
+    lam_g = ca.MX.sym("lam_g", g.shape[0])
+    grad = ca.gradient(nlp["f"], w) + ca.jtimes(g, w, lam_g, True) + lam_w
+    parts = [ca.norm_inf(grad)]
+
+    def bounded(v, lam, lo, hi):
+        out = []
+        lo_f, hi_f = np.isfinite(lo), np.isfinite(hi)
+        if lo_f.any():
+            i = np.flatnonzero(lo_f).tolist()
+            out += [ca.mmax(ca.fmax(lo[i] - v[i], 0)), ca.mmax(ca.fmax(-lam[i], 0) * ca.fabs(v[i] - lo[i]))]
+        if hi_f.any():
+            i = np.flatnonzero(hi_f).tolist()
+            out += [ca.mmax(ca.fmax(v[i] - hi[i], 0)), ca.mmax(ca.fmax(lam[i], 0) * ca.fabs(hi[i] - v[i]))]
+        eq = np.flatnonzero(lo_f & hi_f & (lo == hi)).tolist()
+        if eq:
+            out.append(ca.norm_inf(v[eq] - lo[eq]))
+        return out
+
+    parts += bounded(w, lam_w, lbw, ubw) + bounded(g, lam_g, lbg, ubg)
+    r = parts[0]
+    for part in parts[1:]:
+        r = ca.fmax(r, part)
+    return ca.Function("quad_nmpc_kkt", [w, p, lam_w, lam_g], [r], ["w", "p", "lam_w", "lam_g"], ["kkt"])
+
+
+def nlp_parameter(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """p (16,) = [x (12), ref (4)] with the yaw reference moved to the equivalent nearest x's yaw."""
+    p = np.concatenate((np.asarray(x, dtype=float), np.asarray(ref, dtype=float)))
+    p[15] = p[YAW] + float(wrap_angle(p[15] - p[YAW]))
+    return p
+
+
+def input_ok(limits: LimitsConfig, x: np.ndarray, ref: np.ndarray) -> bool:
+    """x (12,) and ref (4,) finite and inside the plausibility limits of config [limits]."""
+    x = np.asarray(x, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(ref))):
+        return False
+    bound = state_bounds(limits)
+    return bool(np.all(np.abs(x) <= bound) and np.all(np.abs(ref) <= reference_bounds(limits)))
+
+
+def state_bounds(limits: LimitsConfig) -> np.ndarray:
+    """(12,) plausibility bound on abs(x) per state (rad/s, rad, m/s, m)."""
+    L = limits
+    return np.array([L.max_abs_rate] * 3 + [L.max_abs_angle, L.max_abs_angle, L.max_abs_yaw]
+                    + [L.max_abs_velocity] * 3 + [L.max_abs_position] * 3)
+
+
+def reference_bounds(limits: LimitsConfig) -> np.ndarray:
+    """(4,) plausibility bound on abs(ref): positions in m, yaw in rad."""
+    L = limits
+    return np.array([L.max_abs_position] * 3 + [L.max_abs_yaw])
+
+
+def hover_guess(prob: NmpcProblem, x: np.ndarray) -> np.ndarray:
+    """Initial w (nw,): every input at hover, every state at x, slacks 0."""
+    w = np.zeros(prob.nw)
+    iu, ix, _ = _layout(prob)
+    w[iu] = prob.us
+    w[ix] = np.asarray(x, dtype=float)
+    return w
+
+
+def shift(prob: NmpcProblem, w: np.ndarray, lam_w: np.ndarray, lam_g: np.ndarray):
+    """The plan one sample later: every stage moves one forward; the new last input is hover with a
+    zero multiplier, the new last state (and its slack, multipliers) repeats the old last one.
+
+    The generated C shifts exactly the same way. Returns (w, lam_w, lam_g) as new arrays.
+    """
+    N = prob.N
+    iu, ix, isl = _layout(prob)
+    w, lam_w, lam_g = w.copy(), lam_w.copy(), lam_g.copy()
+    for idx in (iu, ix, isl):
+        if len(idx):
+            w[idx[:-1]] = w[idx[1:]]
+            lam_w[idx[:-1]] = lam_w[idx[1:]]
+    w[iu[-1]] = prob.us
+    lam_w[iu[-1]] = 0.0
+    blocks = [(0, NX)]
+    if prob.soft:
+        blocks += [(NX * (N - 1), 2), (NX * (N - 1) + 2 * (N - 1), 2)]
+    for start, size in blocks:
+        rows = lam_g[start:start + size * (N - 1)].reshape(N - 1, size)
+        rows[:-1] = rows[1:].copy()
+    return w, lam_w, lam_g
+
+
+def first_input(prob: NmpcProblem, w: np.ndarray) -> np.ndarray:
+    """u_0 (4,) of a solution w."""
+    return np.asarray(w[:NU], dtype=float).copy()
+
+
+def plan_inputs(prob: NmpcProblem, w: np.ndarray) -> np.ndarray:
+    """u_0..u_{N-1} (N, 4) of w."""
+    iu, _, _ = _layout(prob)
+    return np.asarray(w, dtype=float)[iu]
+
+
+def ipopt_solver(nlp: Nlp, tol: float, max_iter: int) -> ca.Function:
+    """IPOPT on the NLP, set up for warm starts from a shifted primal-dual solution.
+
+    expand=True evaluates the NLP in CasADi's SX virtual machine (same function, faster).
+    """
+    opts = {
+        "expand": True, "print_time": False, "error_on_fail": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": max_iter,
+                  "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                  "warm_start_bound_frac": 1e-9, "warm_start_slack_bound_push": 1e-9,
+                  "warm_start_slack_bound_frac": 1e-9, "warm_start_mult_bound_push": 1e-9,
+                  "mu_init": 1e-6},
+    }
+    return ca.nlpsol("quad_nmpc_ipopt", "ipopt", nlp.nlp, opts)
+
+
+IPOPT_STATUS = {
+    "Solve_Succeeded": st.SOLVED,
+    "Maximum_Iterations_Exceeded": st.MAX_ITER,
+    "Maximum_CpuTime_Exceeded": st.MAX_ITER,
+    "Maximum_WallTime_Exceeded": st.MAX_ITER,
+    "Infeasible_Problem_Detected": st.PRIMAL_INFEASIBLE,
+}
+
+
+class IpoptController:
+    """The NMPC stepped with IPOPT from Python: the reference the generated C is checked against.
+
+    One step: check the input, shift the previous primal-dual solution (or start from hover),
+    solve, apply u_0 if IPOPT reports success. Otherwise (and on bad input) apply the shifted
+    previous plan, which runs out into hover after N failed steps — the same rule as the C.
+    The status and the IPOPT iteration count are reported on all four axis entries.
+    """
+
+    name = "nmpc-ipopt"
+
+    def __init__(self, prob: NmpcProblem, tol: float | None = None, max_iter: int | None = None):
+        self.prob = prob
+        self.nlp = build_nlp(prob)
+        s = prob.settings
+        self.tol = s.ipopt_tol if tol is None else tol
+        self.solver = ipopt_solver(self.nlp, self.tol, s.ipopt_max_iter if max_iter is None else max_iter)
+        self.reset()
+
+    def reset(self) -> None:
+        self.w = None                   # shifted plan (warm start); None: none yet
+        self.lam_w = np.zeros(self.prob.nw)
+        self.lam_g = np.zeros(self.prob.ng)
+        self.stepped = False
+        self.last_kkt = math.nan
+
+    def set_estimator(self, enabled: bool) -> None:
+        """No disturbance estimator in the NMPC: nothing to switch."""
+
+    def _advance(self) -> None:
+        if self.stepped and self.w is not None:
+            self.w, self.lam_w, self.lam_g = shift(self.prob, self.w, self.lam_w, self.lam_g)
+        self.stepped = True
+
+    def _fallback(self) -> np.ndarray:
+        if self.w is None:
+            return np.full(NU, self.prob.us)
+        return np.clip(first_input(self.prob, self.w), self.prob.u_min, self.prob.u_max)
+
+    def solve(self, x: np.ndarray, ref: np.ndarray) -> tuple[int, int]:
+        """One warm-started IPOPT solve; commits the solution on success. Returns (status, iterations)."""
+        prob = self.prob
+        p = nlp_parameter(x, ref)
+        w0 = hover_guess(prob, x) if self.w is None else self.w
+        r = self.solver(x0=w0, p=p, lbx=self.nlp.lbw, ubx=self.nlp.ubw, lbg=self.nlp.lbg,
+                        ubg=self.nlp.ubg, lam_x0=self.lam_w, lam_g0=self.lam_g)
+        stats = self.solver.stats()
+        status = st.SOLVED if stats["success"] else IPOPT_STATUS.get(stats["return_status"], st.SOLVER_ERROR)
+        w = np.array(r["x"]).ravel()
+        if status == st.SOLVED and np.all(np.isfinite(w)):
+            self.w = w
+            self.lam_w = np.array(r["lam_x"]).ravel()
+            self.lam_g = np.array(r["lam_g"]).ravel()
+            self.last_kkt = float(self.nlp.kkt(w, p, self.lam_w, self.lam_g))
+        elif status == st.SOLVED:
+            status = st.SOLVER_ERROR
+        return status, int(stats["iter_count"])
+
+    def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
+        self._advance()
+        iters = 0
+        if not input_ok(self.prob.limits, x, ref):
+            status = st.BAD_INPUT
+        else:
+            status, iters = self.solve(x, ref)
+        if status == st.SOLVED:
+            u = np.clip(first_input(self.prob, self.w), self.prob.u_min, self.prob.u_max)
+        else:
+            u = self._fallback()
+        return StepResult(u, np.full(4, status), np.full(4, iters), 0.0)

@@ -1,0 +1,32 @@
+/*
+ * replay.c - steps the generated controller over a recorded sequence, for instruction counting.
+ *
+ *   replay FILE [ESTIMATOR]
+ * FILE holds K records of 16 quad_real values (x[12], ref[4]). Under valgrind --tool=callgrind
+ * every step is dumped separately (zeroed before, dumped after), so each dump is one step.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include <valgrind/callgrind.h>
+
+#include "quad_mpc.h"
+
+int main(int argc, char **argv)
+{
+    quad_real record[16], u[4];
+    quad_mpc_info info;
+    FILE *f;
+    if (argc < 2 || (f = fopen(argv[1], "rb")) == NULL) {
+        fprintf(stderr, "usage: replay FILE [ESTIMATOR]\n");
+        return 2;
+    }
+    quad_mpc_init();
+    quad_mpc_set_estimator(argc > 2 ? atoi(argv[2]) : 1);
+    while (fread(record, sizeof(quad_real), 16, f) == 16) {
+        CALLGRIND_ZERO_STATS;
+        quad_mpc_step(record, record + 12, u, &info);
+        CALLGRIND_DUMP_STATS;
+    }
+    fclose(f);
+    return 0;
+}
