@@ -12,6 +12,7 @@ The generated C implements this same step; parity tests pin the two together.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,6 +179,7 @@ class ReferenceController:
         status = np.zeros(4, dtype=int)
         iters = np.zeros(4, dtype=int)
         good = {}
+        self.axis_us = [0.0] * 4          # wall time of each axis' solve, for benchmarks
         for i, a in enumerate(AXES):
             ax = d.axes[a]
             xa = x[list(ax.sub.index)]
@@ -188,7 +190,9 @@ class ReferenceController:
                 continue
             if a == "yaw":
                 r = xa[1] + float(wrap_angle(r - xa[1]))
+            t0 = time.perf_counter_ns()
             v[i], status[i], iters[i] = self.solve_axis(a, xa, r)
+            self.axis_us[i] = (time.perf_counter_ns() - t0) / 1e3
         u = merge_and_clip(d.us, v, d.config.plant.u_min, d.config.plant.u_max)
         if good["z"]:
             vz, pz = x[IDX["vz"]], x[IDX["pz"]]

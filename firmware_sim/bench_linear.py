@@ -1,12 +1,12 @@
 """`make bench`, linear part: the generated C against the Python reference on the same QPs.
 
-Everything is measured in one process on one pinned core, on the QP sequence of a recorded closed
-loop (P1 flown by the Python reference controller): every axis QP is solved from the same
-parameters, in the same order, from the same cold start, by osqp-python and by the generated C
-(float and double builds). Times are wall clock (Python: perf_counter_ns around update + solve;
-C: clock_gettime inside C); instruction counts come from valgrind callgrind and are repeatable.
-A settings study replays the same QPs through osqp-python with other settings and reports
-iterations and accuracy against the exact optimum (DAQP), so each choice is backed by numbers.
+Everything is measured in one process on one pinned core, on the states of a recorded closed loop
+(P1 flown by the Python reference controller): the Python controller (osqp-python) and the
+generated C (float and double builds) are stepped over the same states from the same reset, so
+they solve the same QPs with the same warm starts. Times are wall clock (Python: perf_counter_ns;
+C: clock_gettime inside C, per axis through the step's profiling hook); instruction counts come
+from valgrind callgrind and are repeatable. A settings study flies the Python controller with one
+setting changed and reports iterations, tilt and accuracy against the exact optimum (DAQP).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from codegen.config import AXES, load_config
-from codegen.controller import OSQP_STATUS, ReferenceController, make_solver, osqp_settings
+from codegen.controller import ReferenceController, osqp_settings
 from codegen.design import design
 from codegen.emit import generate
 
@@ -48,72 +48,37 @@ def stats(a) -> dict:
 
 
 def record(d, scenario: str) -> dict:
-    """Fly `scenario` with the Python controller; keep states, references and every axis' QP parameters."""
+    """Fly `scenario` with the Python controller; keep the states and references it saw."""
     sc = load_scenario(ROOT / "scenarios" / f"{scenario}.toml")
     ctl = ReferenceController(d)
     ctl.set_estimator(sc.estimator_enabled)
     plant = Plant(d.config.plant, d.config.Ts, rotor_bias=sc.rotor_bias)
     x = sc.x0_vector()
-    xs, refs, thetas = [], [], {a: [] for a in AXES}
+    xs, refs = [], []
     for k in range(round(sc.duration_s / d.config.Ts)):
         ref = sc.reference(k * d.config.Ts)
-        ctl.last_theta.clear()
-        r = ctl.step(x, ref)
         xs.append(x.copy())
         refs.append(ref)
-        for a in AXES:
-            if a in ctl.last_theta:
-                thetas[a].append(ctl.last_theta[a])
-        x = plant.step(x, r.u)
-    return {"x": np.array(xs), "ref": np.array(refs), "theta": {a: np.array(t) for a, t in thetas.items()},
-            "estimator": sc.estimator_enabled}
+        x = plant.step(x, ctl.step(x, ref).u)
+    return {"x": np.array(xs), "ref": np.array(refs), "estimator": sc.estimator_enabled}
 
 
-def python_axis(d, a: str, thetas: np.ndarray, settings: dict) -> dict:
-    """osqp-python on the axis QP sequence: times (us), iterations, status, first inputs."""
-    qp = d.axes[a].qp
-    solver = make_solver(d.axes[a], settings)
-    times, iters, ok, v = [], [], [], []
-    for t in thetas:
-        _, l, u = qp.vectors(t[:qp.n], t[qp.n:2 * qp.n], t[-1])
-        t0 = time.perf_counter_ns()
-        solver.update(l=l, u=u)
-        res = solver.solve(raise_error=False)
-        times.append((time.perf_counter_ns() - t0) / 1e3)
-        iters.append(res.info.iter)
-        ok.append(OSQP_STATUS.get(res.info.status_val) == 0)
-        v.append(qp.first_input(t, res.x))
-    return {"time_us": np.array(times), "iterations": np.array(iters), "solved": np.array(ok), "v": np.array(v)}
-
-
-def c_axis(ctl: CController, d, a: str, thetas: np.ndarray) -> dict:
-    """The generated solver of axis a on the same sequence, timed inside C."""
-    ffi, lib = ctl.module.ffi, ctl.module.lib
-    qp = d.axes[a].qp
-    ctl.reset()
-    it, stat, z0 = ffi.new("int *"), ffi.new("int *"), ffi.new("quad_real *")
-    times, iters = [], []
-    for t in thetas:
-        _, l, u = qp.vectors(t[:qp.n], t[qp.n:2 * qp.n], t[-1])
-        lc = np.ascontiguousarray(np.clip(l, -1e30, 1e30), dtype=ctl.dtype)
-        uc = np.ascontiguousarray(np.clip(u, -1e30, 1e30), dtype=ctl.dtype)
-        times.append(lib.sil_axis_solve(AXES.index(a), ffi.cast("quad_real *", lc.ctypes.data),
-                                        ffi.cast("quad_real *", uc.ctypes.data), it, stat, z0))
-        iters.append(it[0])
-    return {"time_us": np.array(times), "iterations": np.array(iters)}
-
-
-def full_steps(ctl, seq: dict) -> dict:
-    """The whole four-axis step over the recorded states: Python-side time and C-side time."""
+def replay(ctl, seq: dict) -> dict:
+    """Step `ctl` over the recorded states: whole-step wall time (us, seen from Python), the C
+    clock when there is one, per-axis times and iterations."""
     ctl.reset()
     ctl.set_estimator(seq["estimator"])
-    wall, inner = [], []
+    wall, inner, axis, iters, solved = [], [], [], [], []
     for x, ref in zip(seq["x"], seq["ref"]):
         t0 = time.perf_counter_ns()
         r = ctl.step(x, ref)
         wall.append((time.perf_counter_ns() - t0) / 1e3)
         inner.append(np.nan if r.solve_time_c_us is None else r.solve_time_c_us)
-    return {"wall_us": np.array(wall), "c_us": np.array(inner)}
+        axis.append(ctl.axis_us)
+        iters.append(r.iterations)
+        solved.append(r.status == 0)
+    return {"wall_us": np.array(wall), "c_us": np.array(inner), "axis_us": np.array(axis),
+            "iterations": np.array(iters), "solved": np.array(solved)}
 
 
 def callgrind_steps(gen_dir: Path, x: np.ndarray, ref: np.ndarray, estimator: bool, dtype) -> np.ndarray:
@@ -139,43 +104,59 @@ def callgrind_steps(gen_dir: Path, x: np.ndarray, ref: np.ndarray, estimator: bo
         shutil.rmtree(work, ignore_errors=True)
 
 
-def exact_v(d, a: str, thetas: np.ndarray) -> np.ndarray:
-    """First input at the exact optimum of every QP of the sequence (DAQP)."""
+def exact_error(d, ctl: ReferenceController, seq: dict) -> np.ndarray:
+    """abs(v - v_exact) of every solved axis step: the applied first input against the exact optimum
+    of the same QP (DAQP, a dual active-set solver), in subsystem input units."""
     import daqp
-    qp = d.axes[a].qp
-    out = []
-    for t in thetas:
-        _, l, u = qp.vectors(t[:qp.n], t[qp.n:2 * qp.n], t[-1])
-        z, _, flag, _ = daqp.solve(qp.P, np.zeros(qp.nz), qp.A, np.minimum(u, 1e30), np.maximum(l, -1e30),
-                                   np.zeros(qp.nc, dtype=np.int32), primal_tol=1e-10)
-        out.append(qp.first_input(t, z) if flag == 1 else np.nan)
-    return np.array(out)
+    ctl.reset()
+    ctl.set_estimator(seq["estimator"])
+    errs = []
+    for x, ref in zip(seq["x"], seq["ref"]):
+        r = ctl.step(x, ref)
+        for a, status in zip(AXES, r.status):
+            if status != 0:
+                continue
+            qp, t = d.axes[a].qp, ctl.last_theta[a]
+            _, l, u = qp.vectors(t[:qp.n], t[qp.n:2 * qp.n], t[-1])
+            z, _, flag, _ = daqp.solve(qp.P, np.zeros(qp.nz), qp.A, np.minimum(u, 1e30), np.maximum(l, -1e30),
+                                       np.zeros(qp.nc, dtype=np.int32), primal_tol=1e-10)
+            if flag == 1:
+                errs.append(abs(ctl.last_v[a] - qp.first_input(t, z)))
+    return np.array(errs)
 
 
 SWEEP = [
     ("default", {}),
-    ("rho 0.1", {"rho": 0.1}), ("rho 0.3", {"rho": 0.3}), ("rho 3", {"rho": 3.0}), ("rho 10", {"rho": 10.0}),
-    ("check every 1", {"check_termination": 1}), ("check every 25", {"check_termination": 25}),
-    ("no scaling", {"scaling": 0}), ("no warm start", {"warm_starting": False}),
-    ("eps 1e-3", {"eps_abs": 1e-3, "eps_rel": 1e-3}), ("eps 1e-5", {"eps_abs": 1e-5, "eps_rel": 1e-5}),
+    ("rho 0.1", {"rho": 0.1}), ("rho 0.3", {"rho": 0.3}), ("rho 1", {"rho": 1.0}), ("rho 3", {"rho": 3.0}),
+    ("check every 1", {"check_termination": 1}), ("check every 5", {"check_termination": 5}),
+    ("check every 25", {"check_termination": 25}),
+    ("no scaling", {"scaling": 0}), ("eps 1e-3", {"eps_abs": 1e-3, "eps_rel": 1e-3}),
+    ("eps 1e-5", {"eps_abs": 1e-5, "eps_rel": 1e-5}), ("angle margin 1e-4", {"angle_margin": 1e-4}),
 ]
+STUDY_SCENARIOS = ("p1_path", "r1_x_pos", "t1_all")
 
 
-def settings_study(d, seq: dict, exact: dict) -> list:
-    """Each row: the same QP sequence (all axes) with one setting changed, iterations and accuracy."""
+def settings_study() -> list:
+    """Each row: the Python controller with one OSQP/QP setting changed, flown in closed loop on
+    STUDY_SCENARIOS; iterations per axis solve, solved fraction, worst tilt, accuracy."""
+    from .metrics import compute_metrics
+    from .runner import run_scenario
     rows = []
     for label, change in SWEEP:
-        settings = {**osqp_settings(d), **change}
-        iters, errs, solved, total = [], [], 0, 0
-        for a in AXES:
-            r = python_axis(d, a, seq["theta"][a], settings)
-            iters.append(r["iterations"])
-            errs.append(np.abs(r["v"] - exact[a])[r["solved"]])
-            solved += int(r["solved"].sum())
-            total += len(r["solved"])
+        d = design(load_config(overrides={"osqp": change}))
+        ctl = ReferenceController(d)
+        iters, solved, tilt, errs = [], [], 0.0, []
+        for name in STUDY_SCENARIOS:
+            sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+            run_ = run_scenario(sc, ctl, d.config.plant, d.config.Ts)
+            m = compute_metrics(run_)
+            iters.append(run_.iterations[run_.status == 0])
+            solved.append(run_.status.ravel() == 0)
+            tilt = max(tilt, m["max_abs_roll_rad"], m["max_abs_pitch_rad"])
+            errs.append(exact_error(d, ctl, {"x": run_.x, "ref": run_.ref, "estimator": sc.estimator_enabled}))
         it, er = np.concatenate(iters), np.concatenate(errs)
-        rows.append({"setting": label, "iterations": stats(it), "solved_fraction": solved / total,
-                     "error_p95": float(np.percentile(er, 95)), "error_max": float(er.max())})
+        rows.append({"setting": label, "iterations": stats(it), "solved_fraction": float(np.concatenate(solved).mean()),
+                     "max_tilt_rad": tilt, "error_p95": float(np.percentile(er, 95)), "error_max": float(er.max())})
     return rows
 
 
@@ -184,53 +165,53 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
     cfg = load_config()
     d = design(cfg)
     seq = record(d, scenario)
-    builds = {real: CController(generated_dir(cfg, real)) for real in ("double", "float")}
-    settings = osqp_settings(d)
-    result = {"scenario": scenario, "steps": len(seq["x"]), "cpu": pinned, "osqp": settings, "axes": {}}
-    print(f"linear MPC benchmark on {scenario} ({len(seq['x'])} steps), {pinned}")
-    print(f"{'axis':<6}{'solver':<14}{'median us':>10}{'p99':>8}{'max':>8}{'ratio':>8}   iterations med/p99/max")
-    exact = {a: exact_v(d, a, seq["theta"][a]) for a in AXES}
-    for a in AXES:
-        py = python_axis(d, a, seq["theta"][a], settings)
-        entry = {"python": {"time_us": stats(py["time_us"]), "iterations": stats(py["iterations"])}}
-        for real, ctl in builds.items():
-            c = c_axis(ctl, d, a, seq["theta"][a])
-            entry[f"c_{real}"] = {"time_us": stats(c["time_us"]), "iterations": stats(c["iterations"]),
-                                  "speedup_vs_python": float(np.median(py["time_us"]) / np.median(c["time_us"]))}
-        err = np.abs(py["v"] - exact[a])
-        entry["accuracy_vs_exact"] = {"p95": float(np.percentile(err, 95)), "max": float(err.max())}
-        result["axes"][a] = entry
-        for name in ("python", "c_double", "c_float"):
-            s, i = entry[name]["time_us"], entry[name]["iterations"]
-            ratio = entry[name].get("speedup_vs_python", 1.0)
-            print(f"{a:<6}{name:<14}{s['median']:>10.1f}{s['p99']:>8.1f}{s['max']:>8.1f}{ratio:>7.1f}x   "
-                  f"{i['median']:.0f}/{i['p99']:.0f}/{i['max']:.0f}")
-    steps = {"python": full_steps(ReferenceController(d), seq)}
-    for real, ctl in builds.items():
-        steps[f"c_{real}"] = full_steps(ctl, seq)
-    py_med = float(np.median(steps["python"]["wall_us"]))
-    result["full_step"] = {}
-    print(f"\nfull step (4 axes)   {'median us':>10}{'p99':>8}{'max':>8}{'ratio':>8}")
-    for name, s in steps.items():
-        entry = {"wall_us": stats(s["wall_us"]), "speedup_vs_python": py_med / float(np.median(s["wall_us"]))}
-        if not np.all(np.isnan(s["c_us"])):
-            entry["c_clock_us"] = stats(s["c_us"])
+    runs = {"python": replay(ReferenceController(d), seq)}
+    for real in ("double", "float"):
+        runs[f"c_{real}"] = replay(CController(generated_dir(cfg, real), profiling=True), seq)
+    result = {"scenario": scenario, "steps": len(seq["x"]), "cpu": pinned, "osqp": osqp_settings(d),
+              "axes": {}, "full_step": {}}
+    print(f"linear MPC benchmark on {scenario} ({len(seq['x'])} steps, every controller fed the same "
+          f"states), {pinned}")
+    print(f"{'axis':<6}{'solver':<10}{'median us':>10}{'p99':>8}{'max':>8}{'speedup':>9}   iterations med/p99/max")
+    for i, a in enumerate(AXES):
+        base = float(np.median(runs["python"]["axis_us"][:, i]))
+        result["axes"][a] = {}
+        for name, r in runs.items():
+            t, it = r["axis_us"][:, i], r["iterations"][:, i]
+            entry = {"time_us": stats(t), "iterations": stats(it), "speedup_vs_python": base / float(np.median(t))}
+            result["axes"][a][name] = entry
+            print(f"{a:<6}{name:<10}{entry['time_us']['median']:>10.1f}{entry['time_us']['p99']:>8.1f}"
+                  f"{entry['time_us']['max']:>8.1f}{entry['speedup_vs_python']:>8.1f}x   "
+                  f"{entry['iterations']['median']:.0f}/{entry['iterations']['p99']:.0f}/{entry['iterations']['max']:.0f}")
+    base = float(np.median(runs["python"]["wall_us"]))
+    print(f"\nfull step (4 axes)  {'median us':>10}{'p99':>8}{'max':>8}{'speedup':>9}   steps with every axis solved")
+    for name, r in runs.items():
+        entry = {"wall_us": stats(r["wall_us"]), "speedup_vs_python": base / float(np.median(r["wall_us"])),
+                 "all_axes_solved_fraction": float(r["solved"].all(axis=1).mean())}
+        if not np.all(np.isnan(r["c_us"])):
+            entry["c_clock_us"] = stats(r["c_us"])
         result["full_step"][name] = entry
         w = entry["wall_us"]
-        print(f"{name:<21}{w['median']:>10.1f}{w['p99']:>8.1f}{w['max']:>8.1f}{entry['speedup_vs_python']:>7.1f}x"
+        print(f"{name:<20}{w['median']:>10.1f}{w['p99']:>8.1f}{w['max']:>8.1f}{entry['speedup_vs_python']:>8.1f}x"
+              f"   {entry['all_axes_solved_fraction']:.3f}"
               + (f"   (C clock median {entry['c_clock_us']['median']:.1f} us)" if "c_clock_us" in entry else ""))
+    err = exact_error(d, ReferenceController(d), seq)
+    result["accuracy_vs_exact"] = {"p95": float(np.percentile(err, 95)), "max": float(err.max()), "solves": len(err)}
+    print(f"\naccuracy of the applied input vs the exact QP optimum (DAQP): p95 {result['accuracy_vs_exact']['p95']:.2e}, "
+          f"max {result['accuracy_vs_exact']['max']:.2e} (input units, {len(err)} axis solves)")
     result["instructions"] = instruction_counts(cfg, seq)
     ins = result["instructions"]
-    print(f"\ninstructions per step (callgrind, float build): median {ins['per_step']['median']:.0f}, "
+    print(f"instructions per step (callgrind, float build): median {ins['per_step']['median']:.0f}, "
           f"max {ins['per_step']['max']:.0f}; every axis at its cap ({ins['cap']} iterations): "
           f"{ins['at_cap']['median']:.0f}")
-    result["settings_study"] = settings_study(d, seq, exact)
-    print(f"\nsettings study (osqp-python on the same QPs; error = |v - v_exact|, input units)")
-    print(f"{'setting':<16}{'iter med':>9}{'p99':>6}{'max':>6}{'solved':>8}{'err p95':>10}{'err max':>10}")
+    result["settings_study"] = settings_study()
+    print(f"\nsettings study: the Python controller with one setting changed, closed loop on "
+          f"{', '.join(STUDY_SCENARIOS)}")
+    print(f"{'setting':<19}{'iter med':>9}{'p99':>6}{'max':>6}{'solved':>8}{'max tilt':>10}{'err p95':>10}{'err max':>10}")
     for row in result["settings_study"]:
         i = row["iterations"]
-        print(f"{row['setting']:<16}{i['median']:>9.0f}{i['p99']:>6.0f}{i['max']:>6.0f}{row['solved_fraction']:>8.3f}"
-              f"{row['error_p95']:>10.2e}{row['error_max']:>10.2e}")
+        print(f"{row['setting']:<19}{i['median']:>9.0f}{i['p99']:>6.0f}{i['max']:>6.0f}{row['solved_fraction']:>8.3f}"
+              f"{row['max_tilt_rad']:>10.5f}{row['error_p95']:>10.2e}{row['error_max']:>10.2e}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"\nwrote {out}")

@@ -31,18 +31,12 @@ void quad_mpc_set_estimator(int enabled);
 int quad_mpc_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info);
 double sil_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], quad_mpc_info *info,
                 int *result);
-double sil_axis_solve(int axis, const quad_real *l, const quad_real *u, int *iterations, int *status,
-                      quad_real *z0);
+double sil_axis_us(int axis);
 """
 
 SHIM = """
 #include <time.h>
 #include "quad_mpc.h"
-#include "osqp.h"
-#include "x_workspace.h"
-#include "y_workspace.h"
-#include "z_workspace.h"
-#include "yaw_workspace.h"
 
 /* host-only timing: a monotonic clock around the call, in microseconds */
 static double elapsed_us(const struct timespec *a, const struct timespec *b)
@@ -60,21 +54,24 @@ static double sil_step(const quad_real x[12], const quad_real ref[4], quad_real 
     return elapsed_us(&a, &b);
 }
 
-/* benchmarks: one axis QP alone (new l, u; warm-started solve), as the step runs it */
-static double sil_axis_solve(int axis, const quad_real *l, const quad_real *u, int *iterations,
-                             int *status, quad_real *z0)
+#ifdef QUAD_MPC_PROFILING
+/* the profiling hook of the generated step: per-axis time of the last step */
+static struct timespec axis_begin[4];
+static double axis_us[4];
+void quad_mpc_profile(int event, int axis)
 {
-    OSQPSolver *solvers[4] = { &x_solver, &y_solver, &z_solver, &yaw_solver };
-    struct timespec a, b;
-    clock_gettime(CLOCK_MONOTONIC, &a);
-    osqp_update_data_vec(solvers[axis], NULL, l, u);
-    osqp_solve(solvers[axis]);
-    clock_gettime(CLOCK_MONOTONIC, &b);
-    *iterations = (int)solvers[axis]->info->iter;
-    *status = (int)solvers[axis]->info->status_val;
-    *z0 = solvers[axis]->solution->x[0];
-    return elapsed_us(&a, &b);
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    if (event == 0) {
+        axis_begin[axis] = now;
+    } else {
+        axis_us[axis] = elapsed_us(&axis_begin[axis], &now);
+    }
 }
+static double sil_axis_us(int axis) { return axis_us[axis]; }
+#else
+static double sil_axis_us(int axis) { (void)axis; return -1.0; }
+#endif
 """
 
 
@@ -95,40 +92,54 @@ def build_library(gen_dir: Path, cflags=HOST_CFLAGS) -> Path:
     return build / "libquad_mpc.a"
 
 
-def load_library(gen_dir: Path):
-    """The cffi module of the controller generated in gen_dir (built on first use)."""
+def load_library(gen_dir: Path, profiling: bool = False):
+    """The cffi module of the controller generated in gen_dir (built on first use); with
+    `profiling`, the step reports per-axis times through its profiling hook (sil_axis_us)."""
     gen_dir = Path(gen_dir).resolve()
-    lib = build_library(gen_dir)
+    flags = HOST_CFLAGS + (("-DQUAD_MPC_PROFILING",) if profiling else ())
+    lib = build_library(gen_dir, flags)
     real = real_type(gen_dir)
-    return build_extension(f"quad_mpc_{real}", CDEF.format(real=real), SHIM,
-                           include_dirs=[gen_dir, gen_dir / "osqp", gen_dir / "osqp" / "inc" / "public"],
-                           objects=[lib])
+    return build_extension(f"quad_mpc_{real}", CDEF.format(real=real), SHIM, include_dirs=[gen_dir],
+                           objects=[lib], cflags=flags)
+
+
+STAMP = BUILD.parent / "generated.stamp"     # config + generator hash that generated/ was made from
+
+
+def stamp_key(config: Config) -> str:
+    return f"{config.hash}-{generator_hash()}"
 
 
 def generated_dir(config: Config, real: str) -> Path:
-    """Where the C of `config` lives: generated/ for the float build (generated when missing; `make
-    generate` refreshes it), build/generated_<real>/<config+generator hash> for other variants
-    (never touching generated/)."""
-    if real == "float":
-        manifest = GENERATED / "manifest.json"
-        if not (GENERATED / "quad_mpc.c").exists():
-            generate(config, GENERATED, "float")
-        got = json.loads(manifest.read_text())["config_hash"]
+    """Where the C of `config` lives, generated from the current code when missing or stale.
+
+    Float: generated/ (an existing one for another config is an error, not overwritten; one made by
+    an older generator is regenerated). Other variants: build/generated_<real>/<config hash>-
+    <generator hash>, never touching generated/.
+    """
+    key = stamp_key(config)
+    if real != "float":
+        out = BUILD.parent / f"generated_{real}" / key
+        if not (out / "manifest.json").exists():
+            generate(config, out, real)
+        return out
+    if (GENERATED / "manifest.json").exists():
+        got = json.loads((GENERATED / "manifest.json").read_text())["config_hash"]
         if got != config.hash:
             raise ValueError(f"generated/ holds config {got}, not {config.hash}: run "
                              "`quadmpc generate --config F` for this config first")
-        return GENERATED
-    out = BUILD.parent / f"generated_{real}" / f"{config.hash}-{generator_hash()}"
-    if not (out / "manifest.json").exists():
-        generate(config, out, real)
-    return out
+    if not ((GENERATED / "quad_mpc.c").exists() and STAMP.exists() and STAMP.read_text() == key):
+        generate(config, GENERATED, "float")
+        STAMP.parent.mkdir(parents=True, exist_ok=True)
+        STAMP.write_text(key)
+    return GENERATED
 
 
 class CController:
     """The generated C step behind the controller protocol (reset, set_estimator, step)."""
 
-    def __init__(self, gen_dir: Path):
-        self.module = load_library(gen_dir)
+    def __init__(self, gen_dir: Path, profiling: bool = False):
+        self.module = load_library(gen_dir, profiling)
         self.real = real_type(Path(gen_dir))
         self.name = f"c-{self.real}"
         ffi = self.module.ffi
@@ -152,5 +163,6 @@ class CController:
                                         ffi.cast("quad_real *", rc.ctypes.data),
                                         ffi.cast("quad_real *", self._u.ctypes.data), self._info, self._result)
         info = self._info
+        self.axis_us = [self.module.lib.sil_axis_us(a) for a in range(4)]
         return StepResult(self._u.astype(float), np.array(list(info.status), dtype=int),
                           np.array(list(info.iterations), dtype=int), float(info.d_hat), t_us)

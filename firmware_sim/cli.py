@@ -65,8 +65,13 @@ def cmd_design(args) -> int:
 
 def cmd_generate(args) -> int:
     from codegen.emit import generate
+
+    from .c_controller import GENERATED, STAMP, stamp_key
     cfg = load_config(args.config)
     manifest = generate(cfg, args.out, args.real)
+    if Path(args.out).resolve() == GENERATED and args.real == "float":
+        STAMP.parent.mkdir(parents=True, exist_ok=True)
+        STAMP.write_text(stamp_key(cfg))
     total = sum(f["bytes"] for f in manifest["files"].values())
     qp = ", ".join(f"{a} {q['variables']}x{q['constraints']}" for a, q in manifest["qp"].items())
     print(f"generated {args.out}/ ({args.real}, config {cfg.hash}): {len(manifest['files'])} files, "

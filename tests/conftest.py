@@ -6,6 +6,7 @@ import pytest
 from codegen.config import load_config
 from codegen.design import design
 from codegen.emit import generate
+from firmware_sim.c_controller import STAMP, stamp_key
 from firmware_sim.cli import make_controller
 from firmware_sim.metrics import compute_metrics
 from firmware_sim.runner import run_scenario
@@ -23,6 +24,8 @@ def default_design():
     tests is never a stale build)."""
     cfg = load_config()
     generate(cfg, ROOT / "generated")
+    STAMP.parent.mkdir(parents=True, exist_ok=True)
+    STAMP.write_text(stamp_key(cfg))
     return design(cfg)
 
 
