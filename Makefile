@@ -4,8 +4,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 QUADMPC := $(VENV)/bin/quadmpc
 STAMP := $(VENV)/.installed
+SCENARIO ?= scenarios/p1_path.toml
+CONTROLLER ?= c
 
-.PHONY: setup demo design test clean
+.PHONY: setup design generate sil demo bench test clean
 
 setup: $(STAMP)
 
@@ -15,11 +17,26 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,plots]'
 	touch $(STAMP)
 
+# Design only: results/design/design.json
 design: setup
 	$(QUADMPC) design --out results/design
 
-demo: setup
+# generated/: the float C controller of the default config (pinned by generated/manifest.json)
+generate: setup
+	$(QUADMPC) generate
+
+# One scenario in the loop: make sil SCENARIO=scenarios/t1_all.toml CONTROLLER=python
+sil: generate
+	$(QUADMPC) sil $(SCENARIO) --controller $(CONTROLLER) --out results/sil/$(basename $(notdir $(SCENARIO)))
+
+# Design, generate, build, fly the reference scenarios with the generated C, print the table
+demo: generate
 	$(QUADMPC) demo
+
+# Timing and instruction counts (callgrind needs valgrind, installed when missing)
+bench: generate
+	command -v valgrind >/dev/null || (apt-get update -qq && apt-get install -y -qq --no-install-recommends valgrind)
+	$(PY) -m firmware_sim.bench_linear
 
 test: setup
 	$(PY) -m pytest -q

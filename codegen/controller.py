@@ -3,8 +3,8 @@
 One step, per axis: check the input, form the steady-state target (z with the disturbance estimate,
 yaw modulo 2π), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from the last
 solution shifted one stage (MpcQp.shift), and apply the first input if and only if the solver
-reports solved. Anything else applies
-the saturated LQR fallback and reports why. Then merge into rotor commands (yaw gives way first
+reports solved. Anything else continues the last plan one more stage (then the saturated LQR law)
+and reports why. Then merge into rotor commands (yaw gives way first
 when a rotor would leave its limits), clip, and feed the applied z input to the observer.
 
 The generated C implements this same step; parity tests pin the two together.
@@ -87,13 +87,15 @@ def input_ok(bounds: np.ndarray, ref_bound: float, xa: np.ndarray, ref: float) -
     return bool(np.all(np.abs(xa) <= bounds) and abs(ref) <= ref_bound)
 
 
-def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
-    """Saturated LQR: v = clip(us + K (x - xs)), the output error clamped to fallback_max_error."""
+def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float, c: float) -> float:
+    """The last plan continued: v = clip(us + K (x - xs) + c), c its input correction for this
+    stage (0 once the plan is used up, which leaves the saturated LQR law). The output error is
+    clamped to fallback_max_error so a far target cannot tip the quad over."""
     e = xa - xs
     k = int(np.argmax(ax.sub.C[0]))
     lim = design.config.limits.fallback_max_error
     e[k] = min(max(e[k], -lim), lim)
-    v = us + float(ax.K[0] @ e)
+    v = us + float(ax.K[0] @ e) + c
     return min(max(v, ax.input_lo), ax.input_hi)
 
 
@@ -133,6 +135,7 @@ class ReferenceController:
         self.last_theta = {}              # axis -> QP parameters [x0, xs, us] of its last solve
         self.last_v = {}                  # axis -> input applied from its last successful solve
         self.plan = {}                    # axis -> (z, y) of its last successful solve
+        self.plan_age = {}                # axis -> control steps since that solve
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -148,15 +151,15 @@ class ReferenceController:
         if a == "z" and self.estimator and self.xhat_valid:
             dist = min(max(self.d_hat(), -d.config.observer.d_max), d.config.observer.d_max)
         xs, us, status = ax.target(ref, dist)
-        self.us_last[a] = us if status == st.SOLVED else self.us_last[a]
         if status != st.SOLVED:
-            return fallback(d, ax, xa, xs, us), status, 0
+            return self.fall_back(a, xa, xs, us), status, 0
+        self.us_last[a] = us
         self.last_theta[a] = ax.qp.theta(xa, xs, us)
         q, l, u = ax.qp.vectors(xa, xs, us)
         solver = self.solvers[a]
         solver.update(q=q, l=l, u=u)
         if a in self.plan:
-            z_ws, y_ws = ax.qp.shift(*self.plan.pop(a))
+            z_ws, y_ws = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)
             solver.warm_start(x=z_ws, y=y_ws)
         res = solver.solve(raise_error=False)
         status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
@@ -165,11 +168,22 @@ class ReferenceController:
             if math.isfinite(v):
                 self.last_v[a] = v
                 self.plan[a] = (res.x.copy(), res.y.copy())
+                self.plan_age[a] = 0
                 return v, status, int(res.info.iter)
             status = st.SOLVER_ERROR
-        # An unsolved iterate is no warm start: begin the next solve from zero.
-        solver.warm_start(x=np.zeros(ax.qp.nz), y=np.zeros(ax.qp.nc))
-        return fallback(d, ax, xa, xs, us), status, int(res.info.iter)
+        return self.fall_back(a, xa, xs, us), status, int(res.info.iter)
+
+    def fall_back(self, a: str, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
+        """A non-solved axis continues its last plan one more stage (see fallback). Without a plan,
+        the unsolved iterate is no warm start: the next solve begins from zero."""
+        ax = self.design.axes[a]
+        if a not in self.plan:
+            self.solvers[a].warm_start(x=np.zeros(ax.qp.nz), y=np.zeros(ax.qp.nc))
+            return fallback(self.design, ax, xa, xs, us, 0.0)
+        self.plan_age[a] += 1
+        age = self.plan_age[a]
+        z = self.plan[a][0]
+        return fallback(self.design, ax, xa, xs, us, float(z[age]) if age < len(z) else 0.0)
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
         d = self.design
@@ -187,6 +201,8 @@ class ReferenceController:
             good[a] = input_ok(*self.bounds[a], xa, r)
             if not good[a]:
                 v[i], status[i] = self.us_last[a], st.BAD_INPUT
+                if a in self.plan:
+                    self.plan_age[a] += 1     # the plan stays aligned with time
                 continue
             if a == "yaw":
                 r = xa[1] + float(wrap_angle(r - xa[1]))

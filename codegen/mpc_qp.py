@@ -67,24 +67,25 @@ class MpcQp:
         start, stop = self.rows["state"]
         return (stop - start) // (self.N - 1) if self.N > 1 else 0
 
-    def shift(self, z: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Warm start for the next sample from this sample's solution (z (nz,), y (nc,)).
+    def shift(self, z: np.ndarray, y: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Warm start k samples after the solution (z (nz,), y (nc,)) was computed.
 
-        The plan moves one stage forward and its last stage is the terminal LQR law (z = 0), which
-        Xf keeps admissible: under the nominal model the shifted plan is feasible for the next QP.
-        Input and state-box multipliers move with their stage; terminal multipliers are kept.
+        The plan moves k stages forward and its freed last stages take the terminal LQR law (z = 0),
+        which Xf keeps admissible: under the nominal model the shifted plan is feasible. Input and
+        state-box multipliers move with their stage (zero where freed); terminal multipliers stay.
         """
-        zs = np.concatenate((z[1:], [0.0]))
+        def move(v, per):
+            out = np.zeros_like(v)
+            if per * k < len(v):
+                out[:len(v) - per * k] = v[per * k:]
+            return out
+
         ys = y.copy()
         i0, i1 = self.rows["input"]
-        ys[i0:i1 - 1] = y[i0 + 1:i1]
-        ys[i1 - 1] = 0.0
-        per = self.state_rows_per_stage
-        if per:
-            s0, s1 = self.rows["state"]
-            ys[s0:s1 - per] = y[s0 + per:s1]
-            ys[s1 - per:s1] = 0.0
-        return zs, ys
+        ys[i0:i1] = move(y[i0:i1], 1)
+        s0, s1 = self.rows["state"]
+        ys[s0:s1] = move(y[s0:s1], self.state_rows_per_stage)
+        return move(z, 1), ys
 
     def theta(self, x0: np.ndarray, xs: np.ndarray, us: float) -> np.ndarray:
         return np.concatenate((x0, xs, [us]))

@@ -95,18 +95,19 @@ def _fmt(v, spec=".2f"):
 
 def format_table(rows) -> str:
     head = (f"{'scenario':<15} {'settle x':>8} {'y':>6} {'z':>6} {'yaw':>6}  {'err z mm':>8} "
-            f"{'|roll|':>7} {'|pitch|':>7} {'rotor min':>9} {'max':>6}  {'solve us med':>12} "
+            f"{'|roll|':>7} {'|pitch|':>7} {'rotor min':>9} {'max':>6}  {'step us med':>11} "
             f"{'p99':>6} {'max':>7}  {'fallback':>8}")
     lines = [head, "-" * len(head)]
     for name, m in rows:
         st = m["settling_time_s"]
-        solve = m["solve_time_us"]
+        # the C clock when there is one (no Python call overhead), else the wall time around the call
+        solve = m["solve_time_c_us"] or m["solve_time_us"]
         fallbacks = sum(v for k, v in m["status_counts"].items() if k != "solved")
         lines.append(
             f"{name:<15} {_fmt(st['x']):>8} {_fmt(st['y']):>6} {_fmt(st['z']):>6} {_fmt(st['yaw']):>6}  "
             f"{m['final_error']['z'] * 1e3:>8.2f} {m['max_abs_roll_rad']:>7.4f} "
             f"{m['max_abs_pitch_rad']:>7.4f} {m['rotor_min']:>9.4f} {m['rotor_max']:>6.4f}  "
-            f"{solve['median']:>12.1f} {solve['p99']:>6.0f} {solve['max']:>7.0f}  {fallbacks:>8d}")
+            f"{solve['median']:>11.1f} {solve['p99']:>6.0f} {solve['max']:>7.0f}  {fallbacks:>8d}")
     return "\n".join(lines)
 
 
@@ -124,7 +125,7 @@ def cmd_demo(args) -> int:
         rows.append((name, metrics))
         print(f"  flew {name}", file=sys.stderr)
     print(f"controller: {args.controller}; settling times in s (SPEC §5: within 8 s), angles in rad, "
-          "solve time per step in microseconds")
+          "step time in microseconds (C: clock inside C; python: wall time)")
     print(format_table(rows))
     print(f"runs written under {out}/")
     return 0

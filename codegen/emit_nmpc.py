@@ -1,0 +1,175 @@
+"""Emit the NMPC as C: CasADi-generated model or solver, jinja2-rendered glue, a Makefile, a manifest.
+
+Layout of the output folder (one solver mode per folder):
+    quad_nmpc.h              the public header (templates/nmpc/quad_nmpc.h.j2)
+    quad_nmpc_prelude.h      math in the scalar type (float: maps libm to its float versions)
+    quad_nmpc.c              the step: rti (templates/nmpc/quad_nmpc_rti.c.j2) or sqp (.._sqp.c.j2)
+    quad_nmpc_model.c/.h     rti: CasADi codegen of one RK4 stage and its Jacobians
+    quad_nmpc_nlp.c/.h       sqp: CasADi codegen of sqpmethod + qrqp on the whole NLP, and its KKT residual
+    Makefile                 builds libquad_nmpc.a with a C compiler alone
+    manifest.json            config hash, tool versions, sizes, SHA-256 and size of every file
+
+CasADi code uses casadi_int = int and casadi_real = the scalar type, and work arrays the caller
+passes: the glue allocates them statically from the sizes in the generated header, so nothing is
+allocated at run time. Generation is atomic (a temporary sibling folder replaces `out`) and
+deterministic (no paths, no timestamps; numbers in shortest round-trip form).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import jinja2
+
+from . import status as st
+from .config import Config
+from .emit import c_number
+from .nmpc import (NmpcProblem, build_nlp, nmpc_problem, reference_bounds, rk4_jacobian,
+                   state_bounds)
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+SOLVERS = ("rti", "sqp")
+REALS = ("float", "double")
+TOOLS = ("casadi", "jinja2")
+# ADMM penalty of the angle split, relative to qp_rho, for the soft roll/pitch limits (rad vs rotor
+# units: the angles are ~30x smaller than the rotor range, their curvature correspondingly larger)
+ANGLE_RHO_SCALE = 100.0
+
+
+def real_cflags(real: str) -> list:
+    """Compiler flags the scalar type needs: a float build must not compute in double literals."""
+    return ["-fsingle-precision-constant"] if real == "float" else []
+
+
+def sqp_functions(prob: NmpcProblem) -> tuple[ca.Function, ca.Function]:
+    """('quad_nmpc_sqp', 'quad_nmpc_kkt'): sqpmethod + qrqp on the NLP, one SQP iteration per call,
+    nothing printed; and the KKT residual of an iterate (codegen.nmpc.Nlp.kkt)."""
+    nlp = build_nlp(prob)
+    opts = {
+        "qpsol": "qrqp", "max_iter": 1, "tol_pr": prob.settings.sqp_tol, "tol_du": prob.settings.sqp_tol,
+        "print_time": False, "print_iteration": False, "print_header": False, "print_status": False,
+        "error_on_fail": False, "calc_lam_p": False,
+        "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                          "error_on_fail": False},
+    }
+    return ca.nlpsol("quad_nmpc_sqp", "sqpmethod", nlp.nlp, opts), nlp.kkt
+
+
+def _casadi_generate(functions, name: str, folder: Path, real: str) -> None:
+    cg = ca.CodeGenerator(f"{name}.c", {"casadi_int": "int", "casadi_real": real, "with_header": True})
+    cg.add_include("quad_nmpc_prelude.h", True)
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(folder) + os.sep)
+
+
+def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) -> dict:
+    s = prob.settings
+    num = lambda v: c_number(v, real)          # noqa: E731
+    common = dict(
+        config_hash=config_hash, solver=solver, real=real, N=prob.N, h=num(prob.h), soft=prob.soft,
+        u_min=num(prob.u_min), u_max=num(prob.u_max), us=num(prob.us),
+        pi=num(math.pi), two_pi=num(2.0 * math.pi),
+        x_bound=[num(v) for v in state_bounds(prob.limits)],
+        ref_bound=[num(v) for v in reference_bounds(prob.limits)],
+        statuses=sorted(st.NAMES.items()), soft_limit=num(prob.soft_limit),
+    )
+    if solver == "rti":
+        return dict(
+            common, iter_cap=s.qp_max_iter,
+            iter_cap_doc="ADMM iterations of the QP per step (one SQP iteration per step)",
+            solver_doc="real-time iteration: one Gauss-Newton SQP iteration per step, QP by ADMM "
+                       "with a time-varying Riccati primal step.",
+            iterations_doc="ADMM iterations of the QP (0: no QP was solved)",
+            kkt_doc="NLP KKT residual (inf-norm) at this step's linearization point",
+            Q2=[num(2.0 * v) for v in prob.Q], R2=[num(2.0 * v) for v in prob.R],
+            rho=num(s.qp_rho), alpha=num(s.qp_alpha), tol=num(s.qp_tol),
+            rho_angle=num(ANGLE_RHO_SCALE * s.qp_rho), soft_weight=num(prob.soft_weight),
+        )
+    return dict(
+        common, iter_cap=s.sqp_max_iter, nw=prob.nw, ng=prob.ng, tol=num(s.sqp_tol),
+        iter_cap_doc="SQP iterations per step",
+        solver_doc="SQP to convergence: CasADi sqpmethod with qrqp, exact Hessian (reference).",
+        iterations_doc="SQP iterations (0: no solve ran)",
+        kkt_doc="NLP KKT residual (inf-norm) of the returned iterate",
+    )
+
+
+def _manifest(prob: NmpcProblem, solver: str, real: str, config_hash: str, out: Path) -> dict:
+    files = {}
+    for path in sorted(p for p in out.rglob("*") if p.is_file()):
+        data = path.read_bytes()
+        files[path.relative_to(out).as_posix()] = {"sha256": hashlib.sha256(data).hexdigest(),
+                                                   "bytes": len(data)}
+    return {
+        "generator": "quadmpc nmpc",
+        "config_hash": config_hash,
+        "solver": solver,
+        "real": real,
+        "N": prob.N,
+        "h": prob.h,
+        "nlp": {"variables": prob.nw, "constraints": prob.ng},
+        "settings": dict(vars(prob.settings)),
+        "tools": {name: importlib.metadata.version(name) for name in TOOLS},
+        "files": files,
+    }
+
+
+def write_nmpc_tree(prob: NmpcProblem, solver: str, real: str, config_hash: str, out: Path) -> dict:
+    """Write the generated NMPC into the (new, empty) folder `out`; returns the manifest."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if real not in REALS:
+        raise ValueError(f"real must be one of {REALS}, got {real!r}")
+    out.mkdir(parents=True)
+    if solver == "rti":
+        model = "quad_nmpc_model"
+        _casadi_generate([rk4_jacobian(prob.plant, prob.h)], model, out, real)
+    else:
+        model = "quad_nmpc_nlp"
+        _casadi_generate(list(sqp_functions(prob)), model, out, real)
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             keep_trailing_newline=True)
+    ctx = render_context(prob, solver, real, config_hash)
+    headers = ["quad_nmpc.h", "quad_nmpc_prelude.h", f"{model}.h"]
+    ctx.update(sources=["quad_nmpc.c", f"{model}.c"], headers=headers, real_cflags=real_cflags(real))
+    for name, template in (("quad_nmpc.h", "quad_nmpc.h.j2"), ("quad_nmpc_prelude.h", "quad_nmpc_prelude.h.j2"),
+                           ("quad_nmpc.c", f"quad_nmpc_{solver}.c.j2"), ("Makefile", "Makefile.j2")):
+        (out / name).write_text(env.get_template(f"nmpc/{template}").render(**ctx))
+    manifest = _manifest(prob, solver, real, config_hash, out)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
+
+
+def generate_nmpc(config: Config, out: str | Path, solver: str | None = None, real: str = "float",
+                  N: int | None = None) -> dict:
+    """(Re)generate the NMPC of `config` into the folder `out` atomically; returns the manifest.
+
+    solver: 'rti' or 'sqp' (default config [nmpc] solver); N overrides the horizon. A failure
+    leaves a previous `out` exactly as it was.
+    """
+    prob = nmpc_problem(config, N)
+    solver = config.nmpc.solver if solver is None else solver
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        manifest = write_nmpc_tree(prob, solver, real, config.hash, tmp / "tree")
+        old = tmp / "old"
+        if out.exists():
+            os.replace(out, old)
+        try:
+            os.replace(tmp / "tree", out)
+        except OSError:
+            os.replace(old, out)
+            raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return manifest
