@@ -3,8 +3,8 @@
 One step, per axis: check the input, form the steady-state target (z with the disturbance estimate,
 yaw modulo 2π), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from the last
 solution shifted one stage (MpcQp.shift), and apply the first input if and only if the solver
-reports solved. Anything else continues the last plan one more stage (then the saturated LQR law)
-and reports why. Then merge into rotor commands (yaw gives way first
+reports solved. Anything else applies the saturated LQR law on an error governed into the
+terminal set (see fallback) and reports why. Then merge into rotor commands (yaw gives way first
 when a rotor would leave its limits), clip, and feed the applied z input to the observer.
 
 The generated C implements this same step; parity tests pin the two together.
@@ -87,15 +87,32 @@ def input_ok(bounds: np.ndarray, ref_bound: float, xa: np.ndarray, ref: float) -
     return bool(np.all(np.abs(xa) <= bounds) and abs(ref) <= ref_bound)
 
 
-def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float, c: float) -> float:
-    """The last plan continued: v = clip(us + K (x - xs) + c), c its input correction for this
-    stage (0 once the plan is used up, which leaves the saturated LQR law). The output error is
-    clamped to fallback_max_error so a far target cannot tip the quad over."""
+def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
+    """Saturated LQR on a governed error: v = clip(us + K e), e = x - xs with its output entry
+    (position or yaw error) clamped into the slice of Xf at the other entries of e.
+
+    Inside Xf the LQR law is admissible and Xf is invariant, so the fallback keeps the state and
+    input constraints while it closes in on the target at the rate Xf allows, however far the
+    target. If the slice is empty (velocities or angles outside Xf's projection), the output error
+    is only clamped to +-fallback_max_error.
+    """
     e = xa - xs
     k = int(np.argmax(ax.sub.C[0]))
     lim = design.config.limits.fallback_max_error
-    e[k] = min(max(e[k], -lim), lim)
-    v = us + float(ax.K[0] @ e) + c
+    H, h = ax.Xf.Xf.H, ax.Xf.Xf.h
+    others = e.copy()
+    others[k] = 0.0
+    room = h - H @ others                 # row j: H_jk e_k <= room_j
+    lo, hi = -lim, lim
+    for Hk, r in zip(H[:, k], room):
+        if Hk > 0.0:
+            hi = min(hi, r / Hk)
+        elif Hk < 0.0:
+            lo = max(lo, r / Hk)
+    if lo > hi:
+        lo, hi = -lim, lim
+    e[k] = min(max(e[k], lo), hi)
+    v = us + float(ax.K[0] @ e)
     return min(max(v, ax.input_lo), ax.input_hi)
 
 
@@ -174,16 +191,14 @@ class ReferenceController:
         return self.fall_back(a, xa, xs, us), status, int(res.info.iter)
 
     def fall_back(self, a: str, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
-        """A non-solved axis continues its last plan one more stage (see fallback). Without a plan,
-        the unsolved iterate is no warm start: the next solve begins from zero."""
+        """The fallback input of a non-solved axis. Its plan ages one step; without a plan the
+        unsolved iterate is no warm start, and the next solve begins from zero."""
         ax = self.design.axes[a]
-        if a not in self.plan:
+        if a in self.plan:
+            self.plan_age[a] += 1
+        else:
             self.solvers[a].warm_start(x=np.zeros(ax.qp.nz), y=np.zeros(ax.qp.nc))
-            return fallback(self.design, ax, xa, xs, us, 0.0)
-        self.plan_age[a] += 1
-        age = self.plan_age[a]
-        z = self.plan[a][0]
-        return fallback(self.design, ax, xa, xs, us, float(z[age]) if age < len(z) else 0.0)
+        return fallback(self.design, ax, xa, xs, us)
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
         d = self.design

@@ -81,6 +81,8 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         K=_numbers(ax.K, real), Kv=_numbers(qp.Kv, real),
         Ml=[", ".join(_numbers(row, real)) for row in qp.Ml], cl=_numbers(qp.cl, real),
         Mu=[", ".join(_numbers(row, real)) for row in qp.Mu], cu=_numbers(qp.cu, real),
+        nf=ax.Xf.Xf.H.shape[0], Hf=[", ".join(_numbers(row, real)) for row in ax.Xf.Xf.H],
+        hf=_numbers(ax.Xf.Xf.h, real),
     )
 
 

@@ -38,9 +38,11 @@ TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 SOLVERS = ("rti", "sqp")
 REALS = ("float", "double")
 TOOLS = ("casadi", "jinja2")
-# ADMM penalty of the angle split, relative to qp_rho, for the soft roll/pitch limits (rad vs rotor
+# ADMM penalty of the angle split, relative to rho, for the soft roll/pitch limits (rad vs rotor
 # units: the angles are ~30x smaller than the rotor range, their curvature correspondingly larger)
 ANGLE_RHO_SCALE = 100.0
+# Range of the adapted ADMM penalty: wide, since a far-away state needs ~100x the rho of a 2 m step
+RHO_RANGE = (1e-2, 1e4)
 
 
 def real_cflags(real: str) -> list:
@@ -90,8 +92,10 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
             iterations_doc="ADMM iterations of the QP (0: no QP was solved)",
             kkt_doc="NLP KKT residual (inf-norm) at this step's linearization point",
             Q2=[num(2.0 * v) for v in prob.Q], R2=[num(2.0 * v) for v in prob.R],
-            rho=num(s.qp_rho), alpha=num(s.qp_alpha), tol=num(s.qp_tol),
-            rho_angle=num(ANGLE_RHO_SCALE * s.qp_rho), soft_weight=num(prob.soft_weight),
+            rho=num(s.qp_rho), rho_min=num(RHO_RANGE[0]), rho_max=num(RHO_RANGE[1]),
+            rho_check=s.qp_rho_check, rho_updates=s.qp_rho_updates,
+            alpha=num(s.qp_alpha), tol=num(s.qp_tol), tol_rel=num(s.qp_tol_rel),
+            angle_rho_scale=num(ANGLE_RHO_SCALE), soft_weight=num(prob.soft_weight),
         )
     return dict(
         common, iter_cap=s.sqp_max_iter, nw=prob.nw, ng=prob.ng, tol=num(s.sqp_tol),

@@ -39,11 +39,14 @@ POSITION = slice(9, 12)
 # Solver settings that configs/default.toml [nmpc] does not carry yet; a key of that name in
 # [nmpc] overrides the default here.
 SOLVER_DEFAULTS = {
-    "qp_rho": 5.0,          # ADMM penalty of the RTI QP (rotor units): 3..10 converge in <= 35
-                            # iterations on N1 at N = 50, smaller values need hundreds
+    "qp_rho": 5.0,          # ADMM penalty of the RTI QP at the start of each step (rotor units):
+                            # 3..10 converge in <= 35 iterations on N1 at N = 50
     "qp_alpha": 1.6,        # ADMM over-relaxation
-    "qp_tol": 1e-4,         # ADMM primal and dual residual tolerance (rotor command units)
+    "qp_tol": 1e-4,         # ADMM residual tolerance, absolute (rotor command units) ...
+    "qp_tol_rel": 1e-4,     # ... plus this times the size of the iterate (primal) or multipliers (dual)
     "qp_max_iter": 100,     # ADMM iteration cap per control step
+    "qp_rho_check": 10,     # ADMM iterations between rho updates
+    "qp_rho_updates": 3,    # rho updates (Riccati refactorizations) per control step
     "sqp_tol": 1e-8,        # KKT residual at which the generated sqpmethod counts as converged
     "sqp_max_iter": 30,     # SQP iteration cap per control step
     "ipopt_tol": 1e-8,
@@ -56,7 +59,10 @@ class NmpcSolverSettings:
     qp_rho: float
     qp_alpha: float
     qp_tol: float
+    qp_tol_rel: float
     qp_max_iter: int
+    qp_rho_check: int
+    qp_rho_updates: int
     sqp_tol: float
     sqp_max_iter: int
     ipopt_tol: float

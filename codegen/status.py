@@ -1,8 +1,8 @@
 """Per-axis step status codes, shared by the Python reference controller and the generated C.
 
 0 means the QP was solved and its first input applied; every other code means the axis applied
-its fallback instead: the last solved plan continued one more stage around the LQR law (the
-saturated LQR law once the plan is used up), or on bad input the trim input.
+its fallback instead: the saturated LQR law on an error governed into the terminal set (see
+codegen.controller.fallback), or on bad input the trim input.
 """
 SOLVED = 0
 MAX_ITER = 1            # iteration cap reached before the tolerances were met

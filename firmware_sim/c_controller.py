@@ -113,21 +113,18 @@ def stamp_key(config: Config) -> str:
 def generated_dir(config: Config, real: str) -> Path:
     """Where the C of `config` lives, generated from the current code when missing or stale.
 
-    Float: generated/ (an existing one for another config is an error, not overwritten; one made by
-    an older generator is regenerated). Other variants: build/generated_<real>/<config hash>-
-    <generator hash>, never touching generated/.
+    generated/ when it holds this config's float build (or is empty); any other config or real type
+    is generated into build/generated_<real>/<config hash>-<generator hash>, never touching
+    generated/. Staleness of generated/ is judged by the generator hash recorded in STAMP.
     """
     key = stamp_key(config)
-    if real != "float":
+    manifest = GENERATED / "manifest.json"
+    holds = json.loads(manifest.read_text())["config_hash"] if manifest.exists() else config.hash
+    if real != "float" or holds != config.hash:
         out = BUILD.parent / f"generated_{real}" / key
         if not (out / "manifest.json").exists():
             generate(config, out, real)
         return out
-    if (GENERATED / "manifest.json").exists():
-        got = json.loads((GENERATED / "manifest.json").read_text())["config_hash"]
-        if got != config.hash:
-            raise ValueError(f"generated/ holds config {got}, not {config.hash}: run "
-                             "`quadmpc generate --config F` for this config first")
     if not ((GENERATED / "quad_mpc.c").exists() and STAMP.exists() and STAMP.read_text() == key):
         generate(config, GENERATED, "float")
         STAMP.parent.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,8 @@ def test_committed_manifest_pins_the_generation(trees):
     """Regenerating the default config reproduces every hash of the committed manifest."""
     committed = json.loads(COMMITTED_MANIFEST)
     folder, manifest = trees["a"]
-    assert manifest["files"] == committed["files"]
+    assert manifest["files"] == committed["files"], \
+        "generated/manifest.json is out of date: the test session regenerated it; review and commit it"
     assert manifest["config_hash"] == committed["config_hash"] == load_config().hash
     for rel, entry in committed["files"].items():
         assert hashlib.sha256((folder / rel).read_bytes()).hexdigest() == entry["sha256"]
