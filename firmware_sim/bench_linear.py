@@ -203,7 +203,7 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
     ins = result["instructions"]
     print(f"instructions per step (callgrind, float build): median {ins['per_step']['median']:.0f}, "
           f"max {ins['per_step']['max']:.0f}; every axis at its cap ({ins['cap']} iterations): "
-          f"{ins['at_cap']['median']:.0f}")
+          f"{ins['at_cap']['median']:.0f} instructions, {ins['at_cap_c_clock_us']['median']:.0f} us")
     result["settings_study"] = settings_study()
     print(f"\nsettings study: the Python controller with one setting changed, closed loop on "
           f"{', '.join(STUDY_SCENARIOS)}")
@@ -219,15 +219,20 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
 
 
 def instruction_counts(cfg, seq: dict) -> dict:
-    """Callgrind over the recorded sequence (float build), and with every axis forced to its cap
-    (a variant generated with unreachable tolerances, same QPs and cap)."""
+    """Callgrind over the recorded sequence (float build), and the worst case: every axis forced to
+    its cap (a variant generated with unreachable tolerances, same QPs and cap), in instructions
+    and in C-clock time."""
     per_step = callgrind_steps(generated_dir(cfg, "float"), seq["x"], seq["ref"], seq["estimator"], np.float32)
     capped_cfg = load_config(overrides={"osqp": {"eps_abs": 1e-30, "eps_rel": 1e-30}})
+    head = {"x": seq["x"][:20], "ref": seq["ref"][:20], "estimator": seq["estimator"]}
     with tempfile.TemporaryDirectory() as tmp:
         gen = Path(tmp) / "capped"
         generate(capped_cfg, gen, "float")
-        at_cap = callgrind_steps(gen, seq["x"][:5], seq["ref"][:5], seq["estimator"], np.float32)
-    return {"per_step": stats(per_step), "cap": cfg.osqp.max_iter, "at_cap": stats(at_cap)}
+        at_cap = callgrind_steps(gen, head["x"][:5], head["ref"][:5], seq["estimator"], np.float32)
+        capped = replay(CController(gen), head)
+    assert (capped["iterations"] == cfg.osqp.max_iter).all()
+    return {"per_step": stats(per_step), "cap": cfg.osqp.max_iter, "at_cap": stats(at_cap),
+            "at_cap_c_clock_us": stats(capped["c_us"])}
 
 
 if __name__ == "__main__":
