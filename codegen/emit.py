@@ -162,17 +162,17 @@ def write_tree(d: Design, out: Path, real: str = "float") -> dict:
     return manifest
 
 
-def generate(config: Config, out: str | Path, real: str = "float") -> dict:
-    """Design from `config` and (re)generate the folder `out` atomically; returns the manifest.
+def replace_atomically(out: str | Path, write) -> dict:
+    """Call write(folder) on a new temporary sibling of `out`, then swap it in for `out`.
 
-    A failure leaves a previous `out` exactly as it was.
+    Returns what write returns. If write (or the swap) fails, a previous `out` is left exactly as
+    it was and no temporary folder remains.
     """
     out = Path(out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    d = design(config)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
-        manifest = write_tree(d, tmp / "tree", real)
+        result = write(tmp / "tree")
         old = tmp / "old"
         if out.exists():
             os.replace(out, old)
@@ -183,4 +183,13 @@ def generate(config: Config, out: str | Path, real: str = "float") -> dict:
             raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return manifest
+    return result
+
+
+def generate(config: Config, out: str | Path, real: str = "float") -> dict:
+    """Design from `config` and (re)generate the folder `out` atomically; returns the manifest.
+
+    A failure leaves a previous `out` exactly as it was.
+    """
+    d = design(config)
+    return replace_atomically(out, lambda folder: write_tree(d, folder, real))
