@@ -28,18 +28,12 @@ from codegen.emit import generate
 
 from .c_controller import CController, build_library, generated_dir
 from .cbuild import ROOT
+from .cli import pin_to_one_core
 from .plant import Plant
 from .scenario import load_scenario
 
 RESULTS = ROOT / "results"
 REPLAY_C = Path(__file__).resolve().parent / "c" / "replay.c"
-
-
-def pin_to_one_core() -> str:
-    """Pin this process to the last CPU, as a flight controller has its processor to itself."""
-    cpu = max(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    return f"pinned to cpu {cpu}"
 
 
 def stats(a) -> dict:

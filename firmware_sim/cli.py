@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -79,7 +80,15 @@ def cmd_generate(args) -> int:
     return 0
 
 
+def pin_to_one_core() -> str:
+    """Pin this process to the last CPU, as a flight controller has its processor to itself."""
+    cpu = max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    return f"timed on cpu {cpu} (process pinned)"
+
+
 def cmd_sil(args) -> int:
+    print(pin_to_one_core())
     d = design(load_config(args.config))
     run, metrics = fly(Path(args.scenario), make_controller(args.controller, d, args.real), d)
     metrics["controller"] = args.controller if args.controller == "python" else f"c-{args.real}"
@@ -112,6 +121,7 @@ def format_table(rows) -> str:
 
 
 def cmd_demo(args) -> int:
+    print(pin_to_one_core())
     cfg = load_config(args.config)
     print(f"design (config hash {cfg.hash}) ...")
     d = design(cfg)
