@@ -141,6 +141,21 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    from .plots import plot_run, plot_terminal_sets
+    paths = []
+    for folder in args.runs:
+        paths += plot_run(folder)
+    if args.design:
+        paths += plot_terminal_sets(design(load_config(args.config)), args.design)
+    if not paths:
+        print("quadmpc plot: give run directories and/or --design OUT", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="quadmpc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -170,6 +185,11 @@ def main(argv=None) -> int:
     p.add_argument("--config")
     p.add_argument("--out", default="results/demo")
     p.set_defaults(func=cmd_demo)
+    p = sub.add_parser("plot", help="figures of SIL run directories; --design OUT: the terminal sets")
+    p.add_argument("runs", nargs="*", help="run directories (trajectory.csv + metrics.json)")
+    p.add_argument("--design", metavar="OUT")
+    p.add_argument("--config")
+    p.set_defaults(func=cmd_plot)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -1,0 +1,130 @@
+"""Figures (matplotlib, PNG): what a control engineer looks at first.
+
+plot_run(dir): any SIL run directory (trajectory.csv + metrics.json) -> response.png (outputs and
+references, tilt with its bounds, rotor commands with their limits, statuses) and, for a run that
+moves in x and y, path.png (top view). plot_terminal_sets(design, dir): the terminal set of each
+axis, 2-D projections of the 4-D x/y sets on consecutive state pairs.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+
+from codegen.model import wrap_angle  # noqa: E402
+
+from .scenario import MPC_PATH_CORNERS  # noqa: E402
+
+OUTPUTS = (("px", "ref_px", "x (m)"), ("py", "ref_py", "y (m)"), ("pz", "ref_pz", "z (m)"),
+           ("yaw", "ref_yaw", "yaw (rad)"))
+TILT_BOUND = 0.035
+
+
+def load_run(folder: str | Path) -> tuple[dict, dict]:
+    """(columns of trajectory.csv by name, metrics.json) of a run directory."""
+    folder = Path(folder)
+    data = np.genfromtxt(folder / "trajectory.csv", delimiter=",", names=True)
+    metrics = json.loads((folder / "metrics.json").read_text())
+    return {name: data[name] for name in data.dtype.names}, metrics
+
+
+def plot_run(folder: str | Path, out: str | Path | None = None) -> list[Path]:
+    """Write the figures of one run into `out` (default: the run directory); returns their paths."""
+    folder = Path(folder)
+    out = Path(out) if out is not None else folder
+    out.mkdir(parents=True, exist_ok=True)
+    c, m = load_run(folder)
+    t = c["t"]
+    title = f"{m.get('scenario', folder.name)} ({m.get('controller', '?')})"
+    fig, axes = plt.subplots(4, 2, figsize=(12, 11), sharex=True)
+    for ax, (y, r, label) in zip(axes[:, 0], OUTPUTS):
+        ref = c[r]
+        ax.step(t, ref, where="post", color="0.5", ls="--", label="reference")
+        ax.plot(t, c[y] if y != "yaw" else c[r] + wrap_angle(c[y] - c[r]), label="measured")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="best")
+    ax = axes[0, 1]
+    ax.plot(t, c["roll"], label="roll")
+    ax.plot(t, c["pitch"], label="pitch")
+    for b in (-TILT_BOUND, TILT_BOUND):
+        ax.axhline(b, color="r", lw=0.8, ls=":")
+    ax.set_ylabel("tilt (rad)")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    ax = axes[1, 1]
+    for i in range(1, 5):
+        ax.step(t, c[f"u{i}"], where="post", lw=0.9, label=f"u{i}")
+    for b in (0.0, 1.5):
+        ax.axhline(b, color="r", lw=0.8, ls=":")
+    ax.set_ylabel("rotor command")
+    ax.legend(loc="best", ncol=4)
+    ax.grid(alpha=0.3)
+    ax = axes[2, 1]
+    for name in ("vx", "vy", "vz"):
+        ax.plot(t, c[name], label=name)
+    ax.set_ylabel("velocity (m/s)")
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    ax = axes[3, 1]
+    for k, a in enumerate(("x", "y", "z", "yaw")):
+        ax.step(t, c[f"status_{a}"] + 0.1 * k, where="post", label=a)
+    ax.set_ylabel("status (0 = solved)")
+    ax.legend(loc="best", ncol=4)
+    ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    paths = [out / "response.png"]
+    fig.savefig(paths[0], dpi=90)
+    plt.close(fig)
+    if np.ptp(c["px"]) > 0.1 and np.ptp(c["py"]) > 0.1:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        ax.plot(c["px"], c["py"], label="flown")
+        ax.step(c["ref_px"], c["ref_py"], where="post", color="0.6", ls="--", lw=0.8, label="reference")
+        refs = np.unique(np.column_stack((c["ref_px"], c["ref_py"])).round(9), axis=0)
+        if all(np.linalg.norm(MPC_PATH_CORNERS - r, axis=1).min() < 1e-9 for r in refs):
+            ax.plot(*MPC_PATH_CORNERS.T, "k.", ms=6, label="corners")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal")
+        ax.legend(loc="best")
+        ax.set_title(f"{title}: top view")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        paths.append(out / "path.png")
+        fig.savefig(paths[-1], dpi=90)
+        plt.close(fig)
+    return paths
+
+
+def plot_terminal_sets(design, out: str | Path) -> list[Path]:
+    """One PNG per axis: Xf projected on consecutive state pairs (x, y) or in its plane (z, yaw)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, ax in design.axes.items():
+        Xf = ax.Xf.Xf
+        states = ax.sub.states
+        pairs = [(i, i + 1) for i in range(len(states) - 1)]
+        fig, panels = plt.subplots(1, len(pairs), figsize=(4.2 * len(pairs), 3.8), squeeze=False)
+        for panel, (i, j) in zip(panels[0], pairs):
+            v = Xf.projection_vertices((i, j), directions=128)
+            panel.fill(*np.vstack((v, v[:1])).T, alpha=0.35)
+            panel.plot(*np.vstack((v, v[:1])).T, lw=1)
+            panel.set_xlabel(states[i])
+            panel.set_ylabel(states[j])
+            panel.grid(alpha=0.3)
+        s = ax.Xf.stats
+        fig.suptitle(f"terminal set of {name}: {s['rows_after']} facets, {s['iterations']} iterations")
+        fig.tight_layout()
+        paths.append(out / f"xf_{name}.png")
+        fig.savefig(paths[-1], dpi=90)
+        plt.close(fig)
+    return paths

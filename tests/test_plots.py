@@ -1,0 +1,36 @@
+"""Figures: every run directory can be plotted (also a biased run and one that fell back)."""
+from codegen.config import load_config
+from codegen.controller import ReferenceController
+from codegen.design import design
+from firmware_sim.metrics import compute_metrics
+from firmware_sim.plots import plot_run, plot_terminal_sets
+from firmware_sim.runner import run_scenario, write_outputs
+from firmware_sim.scenario import load_scenario
+from conftest import SCENARIOS
+
+
+def _fly(d, name, folder):
+    run = run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ReferenceController(d), d.config.plant, d.config.Ts)
+    m = compute_metrics(run)
+    write_outputs(run, m, folder)
+    return m
+
+
+def test_run_figures(tmp_path, default_design):
+    _fly(default_design, "d1_t1_all", tmp_path / "biased")
+    names = {p.name for p in plot_run(tmp_path / "biased")}
+    assert names == {"response.png", "path.png"}
+    assert all((tmp_path / "biased" / n).stat().st_size > 10_000 for n in names)
+
+
+def test_run_that_fell_back(tmp_path):
+    """Cap 2 iterations: many solves fail; the status panel shows it and nothing raises."""
+    d = design(load_config(overrides={"osqp": {"max_iter": 2}}))
+    m = _fly(d, "r1_x_pos", tmp_path / "fallback")
+    assert m["status_counts"]["max_iter"] > 0
+    assert [p.name for p in plot_run(tmp_path / "fallback", tmp_path / "figs")] == ["response.png"]
+
+
+def test_terminal_set_figures(tmp_path, default_design):
+    paths = plot_terminal_sets(default_design, tmp_path)
+    assert sorted(p.name for p in paths) == ["xf_x.png", "xf_y.png", "xf_yaw.png", "xf_z.png"]
