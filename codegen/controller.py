@@ -128,7 +128,8 @@ def merge_and_clip(us_hover: float, v: np.ndarray, u_min: float, u_max: float) -
             scale = min(scale, (u_max - b) / y)
         elif y < 0.0:
             scale = min(scale, (u_min - b) / y)
-    return np.clip(base + scale * yaw, u_min, u_max)
+    u = np.clip(base + scale * yaw, u_min, u_max)
+    return np.where(np.isfinite(u), u, us_hover)     # last line of defence: NaN passes np.clip
 
 
 class ReferenceController:
