@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 design: setup
 	$(QUADMPC) design --out results/design
 
-# generated/: the float C controller of the default config (pinned by generated/manifest.json)
+# generated/: the float C of the default config, linear and generated/nmpc (pinned by generated/manifest.json)
 generate: setup
 	$(QUADMPC) generate
 
@@ -37,6 +37,7 @@ demo: generate
 bench: generate
 	command -v valgrind >/dev/null || (apt-get update -qq && apt-get install -y -qq --no-install-recommends valgrind)
 	$(PY) -m firmware_sim.bench_linear
+	$(PY) -m firmware_sim.bench_nmpc
 
 test: setup
 	$(PY) -m pytest -q

@@ -84,12 +84,24 @@ class LimitsConfig:
 @dataclass(frozen=True)
 class NmpcConfig:
     N: int
-    h: float
+    h: float                 # s, RK4 step (config "Ts" resolved to the sample time)
     Q: float
     R: float
     solver: str
     soft_angle_weight: float
     soft_angle_limit: float
+    max_position_error: float
+    qp_rho: float
+    qp_alpha: float
+    qp_tol: float
+    qp_tol_rel: float
+    qp_max_iter: int
+    qp_rho_check: int
+    qp_rho_updates: int
+    sqp_tol: float
+    sqp_max_iter: int
+    ipopt_tol: float
+    ipopt_max_iter: int
 
 
 @dataclass(frozen=True)
@@ -237,14 +249,31 @@ def _build(tree: dict) -> Config:
     nm = tree["nmpc"]
     if nm["solver"] not in ("rti", "sqp"):
         raise ConfigError(f"'nmpc.solver' = {nm['solver']!r}; allowed: 'rti', 'sqp'")
+    h = Ts if nm["h"] == "Ts" else _number(nm, "h", "nmpc", lo=0.0, hi=10.0, lo_open=True)
+
+    def positive(key, integer=False):
+        return _number(nm, key, "nmpc", lo=1 if integer else 0.0, lo_open=not integer, integer=integer)
+
     nmpc = NmpcConfig(
-        N=_number(nm, "N", "nmpc", lo=1, hi=500, integer=True),
-        h=_number(nm, "h", "nmpc", lo=0.0, hi=10.0, lo_open=True),
+        N=_number(nm, "N", "nmpc", lo=2, hi=500, integer=True),
+        h=h,
         Q=_number(nm, "Q", "nmpc", lo=0.0),
-        R=_number(nm, "R", "nmpc", lo=0.0, lo_open=True),
+        R=positive("R"),
         solver=nm["solver"],
         soft_angle_weight=_number(nm, "soft_angle_weight", "nmpc", lo=0.0),
-        soft_angle_limit=_number(nm, "soft_angle_limit", "nmpc", lo=0.0, lo_open=True),
+        soft_angle_limit=positive("soft_angle_limit"),
+        max_position_error=positive("max_position_error"),
+        qp_rho=positive("qp_rho"),
+        qp_alpha=_number(nm, "qp_alpha", "nmpc", lo=0.0, hi=2.0, lo_open=True),
+        qp_tol=positive("qp_tol"),
+        qp_tol_rel=_number(nm, "qp_tol_rel", "nmpc", lo=0.0),
+        qp_max_iter=positive("qp_max_iter", integer=True),
+        qp_rho_check=positive("qp_rho_check", integer=True),
+        qp_rho_updates=_number(nm, "qp_rho_updates", "nmpc", lo=0, hi=100, integer=True),
+        sqp_tol=positive("sqp_tol"),
+        sqp_max_iter=positive("sqp_max_iter", integer=True),
+        ipopt_tol=positive("ipopt_tol"),
+        ipopt_max_iter=positive("ipopt_max_iter", integer=True),
     )
     return Config(plant, Ts, d["input_box"], round_digits, axes, observer, osqp, limits, nmpc, tree)
 

@@ -16,13 +16,10 @@ deterministic (no paths, no timestamps; numbers in shortest round-trip form).
 """
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import json
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -30,7 +27,7 @@ import jinja2
 
 from . import status as st
 from .config import Config
-from .emit import c_number
+from .output import c_number, file_hashes, replace_atomically
 from .nmpc import (NmpcProblem, build_nlp, nmpc_problem, reference_bounds, rk4_jacobian,
                    state_bounds)
 
@@ -82,6 +79,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
         x_bound=[num(v) for v in state_bounds(prob.limits)],
         ref_bound=[num(v) for v in reference_bounds(prob.limits)],
         statuses=sorted(st.NAMES.items()), soft_limit=num(prob.soft_limit),
+        max_position_error=num(prob.max_position_error),
     )
     if solver == "rti":
         return dict(
@@ -107,11 +105,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
 
 
 def _manifest(prob: NmpcProblem, solver: str, real: str, config_hash: str, out: Path) -> dict:
-    files = {}
-    for path in sorted(p for p in out.rglob("*") if p.is_file()):
-        data = path.read_bytes()
-        files[path.relative_to(out).as_posix()] = {"sha256": hashlib.sha256(data).hexdigest(),
-                                                   "bytes": len(data)}
+    files = file_hashes(out)
     return {
         "generator": "quadmpc nmpc",
         "config_hash": config_hash,
@@ -161,19 +155,4 @@ def generate_nmpc(config: Config, out: str | Path, solver: str | None = None, re
     """
     prob = nmpc_problem(config, N)
     solver = config.nmpc.solver if solver is None else solver
-    out = Path(out).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        manifest = write_nmpc_tree(prob, solver, real, config.hash, tmp / "tree")
-        old = tmp / "old"
-        if out.exists():
-            os.replace(out, old)
-        try:
-            os.replace(tmp / "tree", out)
-        except OSError:
-            os.replace(old, out)
-            raise
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return manifest
+    return replace_atomically(out, lambda folder: write_nmpc_tree(prob, solver, real, config.hash, folder))

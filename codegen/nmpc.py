@@ -5,7 +5,10 @@
          [soft roll/pitch: abs(angle of x_k) <= limit + s_k, s_k >= 0, k = 1..N-1; off when w = 0]
 
 x_ref = [0..0, yaw at index 5, px py pz at 9..11] from ref = [px, py, pz, yaw]; the yaw reference is
-first moved to the equivalent nearest the measured yaw (SPEC §3: yaw compared modulo 2π). There is
+first moved to the equivalent nearest the measured yaw (SPEC §3: yaw compared modulo 2π), and each
+position reference is clamped to within max_position_error of the measured position (a reference
+governor: farther references are approached at the pace of a max_position_error step; from hover,
+IPOPT needs ~100 iterations for a 20 m error and does not converge in 200 for a 100 m one). There is
 no terminal cost, so x_N enters nothing and is not a variable, and u_{N-1} (which only moves x_N)
 is at hover in every solution.
 
@@ -14,7 +17,7 @@ codegen.emit_nmpc):
 
     w = [u_0, x_1, u_1, x_2, ..., u_{N-2}, x_{N-1}, u_{N-1}, s_1 .. s_{N-1} (soft limits only)]
     g = [x_{k+1} - RK4(x_k, u_k), k = 0..N-2;  angle - s <= limit, angle + s >= -limit (soft only)]
-    p = [x_0 (12), ref (4)]  with ref[3] already moved near x_0's yaw (nlp_parameter)
+    p = [x_0 (12), the reference the NLP sees (4)]  (nlp_parameter: positions clamped, yaw moved)
 
 The dynamics enter through `map` of one RK4 stage, so the derivatives (and the generated C) are
 loops over the stages rather than N copies of the RK4 expression.
@@ -35,24 +38,6 @@ from .model import dynamics_casadi, hover_input, wrap_angle
 NX, NU, NP = 12, 4, 16
 YAW, ROLL, PITCH = 5, 3, 4
 POSITION = slice(9, 12)
-
-# Solver settings that configs/default.toml [nmpc] does not carry yet; a key of that name in
-# [nmpc] overrides the default here.
-SOLVER_DEFAULTS = {
-    "qp_rho": 5.0,          # ADMM penalty of the RTI QP at the start of each step (rotor units):
-                            # 3..10 converge in <= 35 iterations on N1 at N = 50
-    "qp_alpha": 1.6,        # ADMM over-relaxation
-    "qp_tol": 1e-4,         # ADMM residual tolerance, absolute (rotor command units) ...
-    "qp_tol_rel": 1e-4,     # ... plus this times the size of the iterate (primal) or multipliers (dual)
-    "qp_max_iter": 100,     # ADMM iteration cap per control step
-    "qp_rho_check": 10,     # ADMM iterations between rho updates
-    "qp_rho_updates": 3,    # rho updates (Riccati refactorizations) per control step
-    "sqp_tol": 1e-8,        # KKT residual at which the generated sqpmethod counts as converged
-    "sqp_max_iter": 30,     # SQP iteration cap per control step
-    "ipopt_tol": 1e-8,
-    "ipopt_max_iter": 200,
-}
-
 
 @dataclass(frozen=True)
 class NmpcSolverSettings:
@@ -84,6 +69,7 @@ class NmpcProblem:
     u_max: float
     soft_weight: float           # exact-penalty weight of the soft roll/pitch limits; 0 = off
     soft_limit: float            # rad
+    max_position_error: float    # m, per axis: the position reference the NLP sees is clamped to it
     settings: NmpcSolverSettings
 
     @property
@@ -102,10 +88,8 @@ class NmpcProblem:
 
 
 def solver_settings(config: Config) -> NmpcSolverSettings:
-    """Solver settings: SOLVER_DEFAULTS, overridden by same-named keys of config [nmpc]."""
-    tree = config.effective.get("nmpc", {})
-    values = {k: type(v)(tree.get(k, v)) for k, v in SOLVER_DEFAULTS.items()}
-    return NmpcSolverSettings(**values)
+    """The solver settings of config [nmpc] (see configs/default.toml for their meaning)."""
+    return NmpcSolverSettings(**{f: getattr(config.nmpc, f) for f in NmpcSolverSettings.__dataclass_fields__})
 
 
 def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
@@ -118,7 +102,9 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
     return NmpcProblem(plant=p, limits=config.limits, N=N, h=nm.h, Ts=config.Ts,
                        Q=np.full(NX, nm.Q), R=np.full(NU, nm.R), us=hover_input(p),
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
-                       soft_limit=nm.soft_angle_limit, settings=solver_settings(config))
+                       soft_limit=nm.soft_angle_limit,
+                       max_position_error=nm.max_position_error,
+                       settings=solver_settings(config))
 
 
 def rk4(plant: PlantConfig, h: float) -> ca.Function:
@@ -157,7 +143,7 @@ class Nlp:
     kkt: ca.Function             # 'quad_nmpc_kkt'(w, p, lam_w, lam_g) -> KKT residual (inf-norm)
 
 
-def _layout(prob: NmpcProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def layout(prob: NmpcProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Index arrays into w: U (N, 4), X (N-1, 12) (x_1..x_{N-1}), S (N-1, 2) (empty when not soft)."""
     N = prob.N
     stage = np.arange(N - 1)[:, None] * (NU + NX)
@@ -198,7 +184,7 @@ def build_nlp(prob: NmpcProblem) -> Nlp:
     gv = ca.vertcat(*g)
     lbw = np.full(prob.nw, -np.inf)
     ubw = np.full(prob.nw, np.inf)
-    iu, _, isl = _layout(prob)
+    iu, _, isl = layout(prob)
     lbw[iu.ravel()], ubw[iu.ravel()] = prob.u_min, prob.u_max
     lbw[isl.ravel()] = 0.0
     lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
@@ -239,9 +225,13 @@ def _kkt_function(nlp: dict, lbw, ubw, lbg, ubg) -> ca.Function:
     return ca.Function("quad_nmpc_kkt", [w, p, lam_w, lam_g], [r], ["w", "p", "lam_w", "lam_g"], ["kkt"])
 
 
-def nlp_parameter(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """p (16,) = [x (12), ref (4)] with the yaw reference moved to the equivalent nearest x's yaw."""
+def nlp_parameter(prob: NmpcProblem, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """p (16,) = [x (12), ref (4)] with the yaw reference moved to the equivalent nearest x's yaw and
+    each position reference clamped to within prob.max_position_error (m) of x's position."""
     p = np.concatenate((np.asarray(x, dtype=float), np.asarray(ref, dtype=float)))
+    pos = p[POSITION]
+    D = prob.max_position_error
+    p[12:15] = pos + np.clip(p[12:15] - pos, -D, D)
     p[15] = p[YAW] + float(wrap_angle(p[15] - p[YAW]))
     return p
 
@@ -272,7 +262,7 @@ def reference_bounds(limits: LimitsConfig) -> np.ndarray:
 def hover_guess(prob: NmpcProblem, x: np.ndarray) -> np.ndarray:
     """Initial w (nw,): every input at hover, every state at x, slacks 0."""
     w = np.zeros(prob.nw)
-    iu, ix, _ = _layout(prob)
+    iu, ix, _ = layout(prob)
     w[iu] = prob.us
     w[ix] = np.asarray(x, dtype=float)
     return w
@@ -285,7 +275,7 @@ def shift(prob: NmpcProblem, w: np.ndarray, lam_w: np.ndarray, lam_g: np.ndarray
     The generated C shifts exactly the same way. Returns (w, lam_w, lam_g) as new arrays.
     """
     N = prob.N
-    iu, ix, isl = _layout(prob)
+    iu, ix, isl = layout(prob)
     w, lam_w, lam_g = w.copy(), lam_w.copy(), lam_g.copy()
     for idx in (iu, ix, isl):
         if len(idx):
@@ -309,7 +299,7 @@ def first_input(prob: NmpcProblem, w: np.ndarray) -> np.ndarray:
 
 def plan_inputs(prob: NmpcProblem, w: np.ndarray) -> np.ndarray:
     """u_0..u_{N-1} (N, 4) of w."""
-    iu, _, _ = _layout(prob)
+    iu, _, _ = layout(prob)
     return np.asarray(w, dtype=float)[iu]
 
 
@@ -341,10 +331,11 @@ IPOPT_STATUS = {
 class IpoptController:
     """The NMPC stepped with IPOPT from Python: the reference the generated C is checked against.
 
-    One step: check the input, shift the previous primal-dual solution (or start from hover),
-    solve, apply u_0 if IPOPT reports success. Otherwise (and on bad input) apply the shifted
-    previous plan, which runs out into hover after N failed steps — the same rule as the C.
-    The status and the IPOPT iteration count are reported on all four axis entries.
+    One step: check the input, shift the previous primal-dual solution one stage (or, with none
+    left, start from hover at the measured state), solve, apply u_0 if IPOPT reports success.
+    Otherwise (and on bad input) nothing is committed and u is the shifted previous plan, hover once
+    it has run out after N steps: the same rule as the C. The status and the IPOPT iteration count
+    are reported on all four axis entries.
     """
 
     name = "nmpc-ipopt"
@@ -358,53 +349,48 @@ class IpoptController:
         self.reset()
 
     def reset(self) -> None:
-        self.w = None                   # shifted plan (warm start); None: none yet
+        self.w = hover_guess(self.prob, np.zeros(NX))     # the plan (and warm start)
         self.lam_w = np.zeros(self.prob.nw)
         self.lam_g = np.zeros(self.prob.ng)
-        self.stepped = False
+        self.age = self.prob.N                             # steps since the plan was made; N: none left
         self.last_kkt = math.nan
 
     def set_estimator(self, enabled: bool) -> None:
         """No disturbance estimator in the NMPC: nothing to switch."""
 
-    def _advance(self) -> None:
-        if self.stepped and self.w is not None:
-            self.w, self.lam_w, self.lam_g = shift(self.prob, self.w, self.lam_w, self.lam_g)
-        self.stepped = True
-
-    def _fallback(self) -> np.ndarray:
-        if self.w is None:
-            return np.full(NU, self.prob.us)
-        return np.clip(first_input(self.prob, self.w), self.prob.u_min, self.prob.u_max)
-
     def solve(self, x: np.ndarray, ref: np.ndarray) -> tuple[int, int]:
         """One warm-started IPOPT solve; commits the solution on success. Returns (status, iterations)."""
         prob = self.prob
-        p = nlp_parameter(x, ref)
-        w0 = hover_guess(prob, x) if self.w is None else self.w
-        r = self.solver(x0=w0, p=p, lbx=self.nlp.lbw, ubx=self.nlp.ubw, lbg=self.nlp.lbg,
+        if self.age >= prob.N:
+            self.w, self.lam_w, self.lam_g = hover_guess(prob, x), np.zeros(prob.nw), np.zeros(prob.ng)
+        p = nlp_parameter(prob, x, ref)
+        r = self.solver(x0=self.w, p=p, lbx=self.nlp.lbw, ubx=self.nlp.ubw, lbg=self.nlp.lbg,
                         ubg=self.nlp.ubg, lam_x0=self.lam_w, lam_g0=self.lam_g)
         stats = self.solver.stats()
         status = st.SOLVED if stats["success"] else IPOPT_STATUS.get(stats["return_status"], st.SOLVER_ERROR)
         w = np.array(r["x"]).ravel()
-        if status == st.SOLVED and np.all(np.isfinite(w)):
+        if status == st.SOLVED and not np.all(np.isfinite(w)):
+            status = st.SOLVER_ERROR
+        if status == st.SOLVED:
             self.w = w
             self.lam_w = np.array(r["lam_x"]).ravel()
             self.lam_g = np.array(r["lam_g"]).ravel()
             self.last_kkt = float(self.nlp.kkt(w, p, self.lam_w, self.lam_g))
-        elif status == st.SOLVED:
-            status = st.SOLVER_ERROR
+            self.age = 0
         return status, int(stats["iter_count"])
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
-        self._advance()
+        prob = self.prob
+        if self.age < prob.N:              # time moved on by one sample since the last step
+            self.w, self.lam_w, self.lam_g = shift(prob, self.w, self.lam_w, self.lam_g)
+            self.age += 1
         iters = 0
-        if not input_ok(self.prob.limits, x, ref):
+        if not input_ok(prob.limits, x, ref):
             status = st.BAD_INPUT
         else:
             status, iters = self.solve(x, ref)
-        if status == st.SOLVED:
-            u = np.clip(first_input(self.prob, self.w), self.prob.u_min, self.prob.u_max)
+        if self.age < prob.N:
+            u = np.clip(first_input(prob, self.w), prob.u_min, prob.u_max)
         else:
-            u = self._fallback()
+            u = np.full(NU, prob.us)
         return StepResult(u, np.full(4, status), np.full(4, iters), 0.0)

@@ -126,10 +126,17 @@ def generated_dir(config: Config, real: str) -> Path:
             generate(config, out, real)
         return out
     if not ((GENERATED / "quad_mpc.c").exists() and STAMP.exists() and STAMP.read_text() == key):
-        generate(config, GENERATED, "float")
-        STAMP.parent.mkdir(parents=True, exist_ok=True)
-        STAMP.write_text(key)
+        refresh_generated(config)
     return GENERATED
+
+
+def refresh_generated(config: Config, real: str = "float") -> dict:
+    """(Re)write generated/ for `config`: the linear controller and the NMPC (generated/nmpc), and
+    record the generator that made it. Returns the manifest."""
+    manifest = generate(config, GENERATED, real, with_nmpc=True)
+    STAMP.parent.mkdir(parents=True, exist_ok=True)
+    STAMP.write_text(stamp_key(config) if real == "float" else "")
+    return manifest
 
 
 class CController:

@@ -12,6 +12,7 @@ from codegen.controller import ReferenceController
 from codegen.design import design, to_json
 
 from .metrics import compute_metrics
+from .nmpc_sil import NMPC_CONTROLLERS, make_nmpc_controller
 from .runner import run_scenario, write_outputs
 from .scenario import ScenarioError, load_scenario
 
@@ -20,16 +21,19 @@ SCENARIOS = ROOT / "scenarios"
 DEMO_SCENARIOS = ("r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg",
                   "r1_yaw_pos", "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all", "p1_path",
                   "d1_t1_z", "d1_t1_z_noest", "d1_t1_all", "d1_path", "d1_path_noest")
-CONTROLLERS = ("python", "c")
+CONTROLLERS = ("python", "c") + NMPC_CONTROLLERS
 
 
 def make_controller(kind: str, d, real: str = "float"):
-    """The controller `kind` for design d: the Python reference, or the generated C (float/double)."""
+    """The controller `kind` for design d: the Python reference, the generated linear C
+    (float/double), or an NMPC (rti C, sqp C, IPOPT; see firmware_sim.nmpc_sil)."""
     if kind == "python":
         return ReferenceController(d)
     if kind == "c":
         from .c_controller import CController, generated_dir
         return CController(generated_dir(d.config, real))
+    if kind in NMPC_CONTROLLERS:
+        return make_nmpc_controller(kind, d.config, real=real)
     raise ValueError(f"unknown controller {kind!r}; allowed: {', '.join(CONTROLLERS)}")
 
 
@@ -67,12 +71,12 @@ def cmd_design(args) -> int:
 def cmd_generate(args) -> int:
     from codegen.emit import generate
 
-    from .c_controller import GENERATED, STAMP, stamp_key
+    from .c_controller import GENERATED, refresh_generated
     cfg = load_config(args.config)
-    manifest = generate(cfg, args.out, args.real)
-    if Path(args.out).resolve() == GENERATED and args.real == "float":
-        STAMP.parent.mkdir(parents=True, exist_ok=True)
-        STAMP.write_text(stamp_key(cfg))
+    if Path(args.out).resolve() == GENERATED:
+        manifest = refresh_generated(cfg, args.real)
+    else:
+        manifest = generate(cfg, args.out, args.real, with_nmpc=True)
     total = sum(f["bytes"] for f in manifest["files"].values())
     qp = ", ".join(f"{a} {q['variables']}x{q['constraints']}" for a, q in manifest["qp"].items())
     print(f"generated {args.out}/ ({args.real}, config {cfg.hash}): {len(manifest['files'])} files, "
@@ -91,7 +95,7 @@ def cmd_sil(args) -> int:
     print(pin_to_one_core())
     d = design(load_config(args.config))
     run, metrics = fly(Path(args.scenario), make_controller(args.controller, d, args.real), d)
-    metrics["controller"] = args.controller if args.controller == "python" else f"c-{args.real}"
+    metrics["controller"] = f"{args.controller}-{args.real}" if args.controller in ("c", "nmpc") else args.controller
     write_outputs(run, metrics, Path(args.out))
     print(format_table([(run.scenario, metrics)]))
     print(f"wrote {args.out}/metrics.json and trajectory.csv")

@@ -5,8 +5,7 @@ import pytest
 
 from codegen.config import load_config
 from codegen.design import design
-from codegen.emit import generate
-from firmware_sim.c_controller import STAMP, stamp_key
+from firmware_sim.c_controller import refresh_generated
 from firmware_sim.cli import make_controller
 from firmware_sim.metrics import compute_metrics
 from firmware_sim.runner import run_scenario
@@ -23,9 +22,7 @@ def default_design():
     """The default design, with generated/ regenerated from the code under test (the C flown by the
     tests is never a stale build)."""
     cfg = load_config()
-    generate(cfg, ROOT / "generated")
-    STAMP.parent.mkdir(parents=True, exist_ok=True)
-    STAMP.write_text(stamp_key(cfg))
+    refresh_generated(cfg)
     return design(cfg)
 
 

@@ -1,0 +1,171 @@
+"""The NMPC in the loop (SPEC §4, §5 N1, §6): generated C (rti, sqp) against the IPOPT reference.
+
+Horizons: N = 50 (the SPEC's) wherever the property is about the flown controller (the rti closed
+loop against IPOPT, settling against the linear MPC, rotor limits); N = 20 where it is about
+solver agreement or bad input handling, which do not depend on N (sqp C vs IPOPT, fallbacks).
+"""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen import status as st
+from codegen.config import load_config
+from codegen.controller import ReferenceController
+from codegen.design import design
+from codegen.nmpc import IpoptController, nmpc_problem
+from firmware_sim.metrics import compute_metrics
+from firmware_sim.nmpc_sil import NmpcC
+from firmware_sim.plant import Plant
+from firmware_sim.runner import run_scenario
+from firmware_sim.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+MOVING = {"n1_x": ("x",), "n1_diag": ("x", "y")}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config()
+
+
+@pytest.fixture(scope="module")
+def build_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("nmpc")
+
+
+@pytest.fixture(scope="module")
+def flights(cfg, build_root):
+    """flights(kind, scenario) -> (run, metrics), flown once per module.
+
+    kind: 'linear' (codegen.controller.ReferenceController on the default design), 'rti-float',
+    'rti-double', 'ipopt' (all N = 50) or 'ipopt-20' (N = 20, the sqp parity reference).
+    """
+    cache, ctls = {}, {}
+
+    def make(kind):
+        if kind == "linear":
+            return ReferenceController(design(cfg))
+        if kind.startswith("rti-"):
+            real = kind.split("-")[1]
+            return NmpcC(cfg, "rti", real, 50, folder=build_root / f"rti_{real}_50")
+        return IpoptController(nmpc_problem(cfg, 20 if kind == "ipopt-20" else 50))
+
+    def fly(kind, name):
+        if (kind, name) not in cache:
+            if kind not in ctls:
+                ctls[kind] = make(kind)
+            run = run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ctls[kind], cfg.plant, cfg.Ts)
+            cache[kind, name] = run, compute_metrics(run)
+        return cache[kind, name]
+
+    return fly
+
+
+@pytest.fixture(scope="module")
+def sqp20(cfg, build_root):
+    return NmpcC(cfg, "sqp", "double", 20, folder=build_root / "sqp_double_20")
+
+
+def test_sqp_c_matches_ipopt_from_every_10th_state_of_the_p1_closed_loop(flights, sqp20):
+    """Both at KKT tolerance <= 1e-8 on the same NLP: the first inputs agree to 1e-5. The sqp C
+    starts cold (hover at the state) from each state; IPOPT's input is the closed loop's own."""
+    run, _ = flights("ipopt-20", "n1_path")
+    assert np.all(run.status == st.SOLVED)
+    worst = 0.0
+    for k in range(0, len(run.t), 10):
+        sqp20.reset()
+        u, info, _ = sqp20.step_raw(run.x[k], run.ref[k])
+        assert info["status"] == st.SOLVED and info["kkt"] <= 1e-8, (k, info)
+        worst = max(worst, float(np.abs(u - run.u[k]).max()))
+    assert worst <= 1e-5, worst
+
+
+@pytest.mark.parametrize("kind", ["rti-float", "rti-double"])
+def test_rti_closed_loop_stays_within_5cm_rms_of_ipopt_on_the_path(flights, kind):
+    ref, _ = flights("ipopt", "n1_path")
+    run, m = flights(kind, "n1_path")
+    err = run.x[:, 9:12] - ref.x[:, 9:12]
+    rms = math.sqrt(float(np.mean(np.sum(err ** 2, axis=1))))
+    assert rms <= 0.05, rms
+    assert m["status_counts"]["solved"] == 4 * m["steps"]
+
+
+@pytest.mark.parametrize("kind", ["rti-float", "rti-double", "ipopt"])
+@pytest.mark.parametrize("name", ["n1_x", "n1_diag", "n1_path"])
+def test_rotor_limits_hold(flights, kind, name):
+    run, m = flights(kind, name)
+    assert np.all(np.isfinite(run.u))
+    assert m["rotor_min"] >= 0.0 and m["rotor_max"] <= 1.5
+
+
+@pytest.mark.parametrize("name", ["n1_x", "n1_diag"])
+def test_nmpc_settles_faster_than_the_linear_mpc_in_every_moving_axis(flights, name):
+    """The seed's finding, measured in this run: the rti C (float, as flown) against the four
+    linear MPCs; both settle, the NMPC strictly earlier."""
+    _, lin = flights("linear", name)
+    _, nmpc = flights("rti-float", name)
+    for axis in MOVING[name]:
+        t_lin, t_nmpc = lin["settling_time_s"][axis], nmpc["settling_time_s"][axis]
+        assert t_lin is not None and t_nmpc is not None, (axis, t_lin, t_nmpc)
+        assert t_nmpc < t_lin, (axis, t_nmpc, t_lin)
+
+
+BAD_INPUTS = [
+    ("nan state", lambda x, r: (np.where(np.arange(12) == 4, np.nan, x), r)),
+    ("inf reference", lambda x, r: (x, np.array([np.inf, 0.0, 0.0, 0.0]))),
+    ("state beyond the limits", lambda x, r: (np.where(np.arange(12) == 9, 1e3, x), r)),
+    ("reference beyond the limits", lambda x, r: (x, np.array([0.0, -1e3, 0.0, 0.0]))),
+]
+
+
+@pytest.fixture(scope="module", params=["rti", "sqp", "ipopt"])
+def controller20(request, cfg, build_root, sqp20):
+    if request.param == "rti":
+        return NmpcC(cfg, "rti", "float", 20, folder=build_root / "rti_float_20")
+    if request.param == "sqp":
+        return sqp20
+    return IpoptController(nmpc_problem(cfg, 20))
+
+
+def _safe(u):
+    return bool(np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.5))
+
+
+def test_bad_input_falls_back_to_the_shifted_plan_then_hover_and_recovers(controller20):
+    """After one solve of a 2 m step, N - 1 rejected steps apply the previous plan (not hover: the
+    plan still accelerates), then hover; good input solves again at once. Every command is finite
+    and inside the rotor limits."""
+    c, N = controller20, 20
+    hover = np.full(4, nmpc_problem(load_config(), N).us)
+    c.reset()
+    x, ref = np.zeros(12), np.array([-2.0, 0.0, 0.0, 0.0])
+    first = c.step(x, ref)
+    assert np.all(first.status == st.SOLVED) and _safe(first.u)
+    for j in range(1, N + 3):
+        label, corrupt = BAD_INPUTS[j % len(BAD_INPUTS)]
+        r = c.step(*corrupt(x, ref))
+        assert np.all(r.status == st.BAD_INPUT) and _safe(r.u), (j, label, r)
+        if j == 1:
+            assert np.abs(r.u - hover).max() > 0.05, r.u
+        if j >= N:
+            assert np.allclose(r.u, hover, atol=1e-6), (j, r.u)
+    back = c.step(x, ref)
+    assert np.all(back.status == st.SOLVED) and _safe(back.u)
+
+
+def test_far_away_plausible_state_is_solved_and_flown_back(controller20, cfg):
+    """90 m away (inside the plausibility limits): the reference governor keeps the NLP a 3 m step per
+    axis, so every step solves, the commands stay inside the limits and the quad heads home."""
+    c = controller20
+    c.reset()
+    plant = Plant(cfg.plant, cfg.Ts)
+    x = np.zeros(12)
+    x[9:12] = [90.0, -50.0, 30.0]
+    start = np.linalg.norm(x[9:12])
+    for _ in range(25):
+        r = c.step(x, np.zeros(4))
+        assert np.all(r.status == st.SOLVED) and _safe(r.u)
+        x = plant.step(x, r.u)
+    assert np.linalg.norm(x[9:12]) < start - 5.0
