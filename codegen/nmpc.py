@@ -31,28 +31,13 @@ import casadi as ca
 import numpy as np
 
 from . import status as st
-from .config import Config, LimitsConfig, PlantConfig
+from .config import Config, LimitsConfig, NmpcConfig, PlantConfig
 from .controller import StepResult
 from .model import dynamics_casadi, hover_input, wrap_angle
 
 NX, NU, NP = 12, 4, 16
 YAW, ROLL, PITCH = 5, 3, 4
 POSITION = slice(9, 12)
-
-@dataclass(frozen=True)
-class NmpcSolverSettings:
-    qp_rho: float
-    qp_alpha: float
-    qp_tol: float
-    qp_tol_rel: float
-    qp_max_iter: int
-    qp_rho_check: int
-    qp_rho_updates: int
-    sqp_tol: float
-    sqp_max_iter: int
-    ipopt_tol: float
-    ipopt_max_iter: int
-
 
 @dataclass(frozen=True, eq=False)
 class NmpcProblem:
@@ -70,7 +55,7 @@ class NmpcProblem:
     soft_weight: float           # exact-penalty weight of the soft roll/pitch limits; 0 = off
     soft_limit: float            # rad
     max_position_error: float    # m, per axis: the position reference the NLP sees is clamped to it
-    settings: NmpcSolverSettings
+    settings: NmpcConfig         # config [nmpc]: the solvers read their settings (qp_*, sqp_*, ipopt_*) here
 
     @property
     def soft(self) -> bool:
@@ -87,11 +72,6 @@ class NmpcProblem:
         return NX * (self.N - 1) + (4 * (self.N - 1) if self.soft else 0)
 
 
-def solver_settings(config: Config) -> NmpcSolverSettings:
-    """The solver settings of config [nmpc] (see configs/default.toml for their meaning)."""
-    return NmpcSolverSettings(**{f: getattr(config.nmpc, f) for f in NmpcSolverSettings.__dataclass_fields__})
-
-
 def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
     """The NMPC problem of config [nmpc]; N overrides the horizon (tests use short ones)."""
     nm = config.nmpc
@@ -104,7 +84,7 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
                        soft_limit=nm.soft_angle_limit,
                        max_position_error=nm.max_position_error,
-                       settings=solver_settings(config))
+                       settings=nm)
 
 
 def rk4(plant: PlantConfig, h: float) -> ca.Function:

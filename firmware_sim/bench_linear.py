@@ -11,8 +11,6 @@ setting changed and reports iterations, tilt and accuracy against the exact opti
 from __future__ import annotations
 
 import json
-import os
-import re
 import shutil
 import subprocess
 import tempfile
@@ -28,6 +26,7 @@ from codegen.emit import generate
 
 from .c_controller import CController, build_library, generated_dir
 from .cbuild import ROOT
+from .callgrind import instructions_per_dump
 from .cli import pin_to_one_core
 from .plant import Plant
 from .scenario import load_scenario
@@ -85,15 +84,7 @@ def callgrind_steps(gen_dir: Path, x: np.ndarray, ref: np.ndarray, estimator: bo
                        check=True)
         data = work / "seq.bin"
         np.ascontiguousarray(np.hstack((x, ref)), dtype=dtype).tofile(data)
-        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={work}/cg.out",
-                        str(exe), str(data), "1" if estimator else "0"], check=True, capture_output=True)
-        counts = {}
-        for f in work.glob("cg.out.*"):
-            text = f.read_text()
-            m = re.search(r"^summary:\s+(\d+)", text, re.M) or re.search(r"^totals:\s+(\d+)", text, re.M)
-            part = re.search(r"^part:\s+(\d+)", text, re.M)
-            counts[int(part.group(1))] = int(m.group(1))
-        return np.array([counts[k] for k in sorted(counts)])
+        return instructions_per_dump([exe, data, "1" if estimator else "0"])
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

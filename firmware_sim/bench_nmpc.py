@@ -13,7 +13,6 @@ its shifted warm start, at both IPOPT tolerances.
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import subprocess
 import tempfile
@@ -25,6 +24,7 @@ from codegen.config import Config, load_config
 from codegen.emit_nmpc import real_cflags
 from codegen.nmpc import IpoptController, nmpc_problem
 
+from .callgrind import instructions_per_dump
 from .cbuild import HOST_CFLAGS, ROOT
 from .cli import pin_to_one_core
 from .metrics import compute_metrics
@@ -82,15 +82,7 @@ def callgrind_rti(folder: Path, x: np.ndarray, ref: np.ndarray, real: str) -> np
         data = work / "seq.bin"
         dtype = np.float32 if real == "float" else np.float64
         np.ascontiguousarray(np.hstack((x, ref)), dtype=dtype).tofile(data)
-        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={work}/cg.out", str(exe), str(data)],
-                       check=True, capture_output=True)
-        counts = {}
-        for f in work.glob("cg.out.*"):
-            text = f.read_text()
-            m = re.search(r"^summary:\s+(\d+)", text, re.M) or re.search(r"^totals:\s+(\d+)", text, re.M)
-            part = re.search(r"^part:\s+(\d+)", text, re.M)
-            counts[int(part.group(1))] = int(m.group(1))
-        return np.array([counts[k] for k in sorted(counts)])
+        return instructions_per_dump([exe, data])
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -19,10 +19,12 @@ STANDARD_HEADERS = {"stddef.h", "stdint.h", "math.h"}
 
 @pytest.fixture(scope="module")
 def trees(tmp_path_factory):
-    """Two float generations and one double generation of the default config."""
+    """Two float generations of the default config as generated/ holds it (with the NMPC), and one
+    double generation."""
     base = tmp_path_factory.mktemp("gen")
     cfg = load_config()
-    return {"a": (base / "a", generate(cfg, base / "a")), "b": (base / "b", generate(cfg, base / "b")),
+    return {"a": (base / "a", generate(cfg, base / "a", with_nmpc=True)),
+            "b": (base / "b", generate(cfg, base / "b", with_nmpc=True)),
             "double": (base / "d", generate(cfg, base / "d", "double"))}
 
 
