@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/p1_path.toml
 CONTROLLER ?= c
 
-.PHONY: setup design generate sil demo bench test clean
+.PHONY: setup design generate sil demo bench report test clean
 
 setup: $(STAMP)
 
@@ -39,8 +39,12 @@ bench: generate
 	$(PY) -m firmware_sim.bench_linear
 	$(PY) -m firmware_sim.bench_nmpc
 
+# report/index.html: refreshes the benchmarks, flies its scenarios, draws its figures
+report: bench
+	$(QUADMPC) report
+
 test: setup
 	$(PY) -m pytest -q
 
 clean:
-	rm -rf build results
+	rm -rf build results report

@@ -171,7 +171,9 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
     base = float(np.median(runs["python"]["wall_us"]))
     print(f"\nfull step (4 axes)  {'median us':>10}{'p99':>8}{'max':>8}{'speedup':>9}   steps with every axis solved")
     for name, r in runs.items():
+        clock = r["wall_us"] if np.all(np.isnan(r["c_us"])) else r["c_us"]
         entry = {"wall_us": stats(r["wall_us"]), "speedup_vs_python": base / float(np.median(r["wall_us"])),
+                 "samples_us": clock.tolist(),
                  "all_axes_solved_fraction": float(r["solved"].all(axis=1).mean())}
         if not np.all(np.isnan(r["c_us"])):
             entry["c_clock_us"] = stats(r["c_us"])

@@ -100,7 +100,7 @@ def run(out: Path = RESULTS / "bench_nmpc.json", horizons=HORIZONS, callgrind: b
         rti_runs = None
         for name, ctl in controllers(cfg, N, work).items():
             t, per, runs = fly_all(cfg, ctl)
-            entry[name] = {"time_us": stats(t), "steps": int(t.size), "scenarios": per}
+            entry[name] = {"time_us": stats(t), "steps": int(t.size), "scenarios": per, "samples_us": t.tolist()}
             if name == "rti-float":
                 rti_runs = runs
         rti = entry["rti-float"]["time_us"]

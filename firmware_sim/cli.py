@@ -160,6 +160,12 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .report import build
+    print(f"wrote {build()}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="quadmpc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -194,6 +200,8 @@ def main(argv=None) -> int:
     p.add_argument("--design", metavar="OUT")
     p.add_argument("--config")
     p.set_defaults(func=cmd_plot)
+    p = sub.add_parser("report", help="fly the report's scenarios, draw its figures, write report/index.html")
+    p.set_defaults(func=cmd_report)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

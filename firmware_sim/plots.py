@@ -128,3 +128,50 @@ def plot_terminal_sets(design, out: str | Path) -> list[Path]:
         fig.savefig(paths[-1], dpi=90)
         plt.close(fig)
     return paths
+
+
+def plot_compare(runs: dict, outputs, out: str | Path, title: str) -> Path:
+    """Overlay several runs: one panel per output name (e.g. "pz"), runs given as label -> run dir."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    label_of = {y: label for y, _, label in OUTPUTS}
+    ref_of = {y: r for y, r, _ in OUTPUTS}
+    fig, panels = plt.subplots(len(outputs), 1, figsize=(8, 2.6 * len(outputs)), sharex=True, squeeze=False)
+    for k, (name, folder) in enumerate(runs.items()):
+        c, _ = load_run(folder)
+        for panel, y in zip(panels[:, 0], outputs):
+            if k == 0:
+                panel.step(c["t"], c[ref_of[y]], where="post", color="0.5", ls="--", label="reference")
+            panel.plot(c["t"], c[y], label=name)
+            panel.set_ylabel(label_of[y])
+            panel.grid(alpha=0.3)
+    panels[0, 0].legend(loc="best")
+    panels[-1, 0].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def plot_histograms(samples: dict, out: str | Path, xlabel: str, title: str) -> Path:
+    """Per-step cost distributions, one histogram per label (log-spaced bins)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    values = {k: np.asarray(v, dtype=float) for k, v in samples.items() if len(v)}
+    lo = min(v[v > 0].min() for v in values.values())
+    hi = max(v.max() for v in values.values())
+    bins = np.geomspace(lo, hi, 40)
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for name, v in values.items():
+        ax.hist(v, bins=bins, histtype="step", lw=1.5, label=f"{name} (median {np.median(v):.3g})")
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("steps")
+    ax.legend(loc="best")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out

@@ -34,3 +34,22 @@ def test_run_that_fell_back(tmp_path):
 def test_terminal_set_figures(tmp_path, default_design):
     paths = plot_terminal_sets(default_design, tmp_path)
     assert sorted(p.name for p in paths) == ["xf_x.png", "xf_y.png", "xf_yaw.png", "xf_z.png"]
+
+
+def test_report_page(tmp_path, default_design):
+    """make report's page: every section present, every image it references exists beside it, and
+    a missing benchmark or target result is shown as missing (not an exception)."""
+    import re
+
+    from firmware_sim import report
+
+    page = report.build(out=tmp_path / "report", runs_dir=tmp_path / "runs")
+    html = page.read_text()
+    for section in ("Scenarios", "Design (per axis)", "Responses", "Generated C", "Flight-controller target",
+                    "Benchmarks"):
+        assert f"<h2>{section}" in html
+    images = re.findall(r'<img src="([^"]+)"', html)
+    assert len(images) >= 14
+    for src in images:
+        assert (page.parent / src).stat().st_size > 5_000, src
+    assert html.count("<tr><td>") >= 25 + 4          # scenario rows and design rows
