@@ -40,6 +40,7 @@ class PlantConfig:
 class AxisConfig:
     name: str
     N: int               # number of inputs u_0..u_{N-1}
+    max_iter: int        # ADMM iteration cap per control step
     Q: tuple             # (n, n) state weight, row tuples
     R: float             # input weight
     state_min: tuple     # (n,) box on x_1..x_N, -inf for none
@@ -65,7 +66,6 @@ class OsqpConfig:
     alpha: float
     eps_abs: float
     eps_rel: float
-    max_iter: int
     check_termination: int
     scaling: int
     angle_margin: float  # rad, tightening of angle bounds inside the QP
@@ -168,6 +168,7 @@ def _axis(name: str, tree: dict) -> AxisConfig:
     path = f"axes.{name}"
     n = AXIS_STATES[name]
     N = _number(tree, "N", path, lo=1, hi=500, integer=True)
+    max_iter = _number(tree, "max_iter", path, lo=1, hi=100000, integer=True)
     q = tree["Q"]
     if isinstance(q, list) and q and all(isinstance(r, list) for r in q):
         Q = np.array(q, dtype=float)
@@ -192,7 +193,7 @@ def _axis(name: str, tree: dict) -> AxisConfig:
     if not lo < 0.0 < hi:
         raise ConfigError(f"'{path}.input_lo/input_hi' = [{lo}, {hi}] must contain hover (0) "
                           "strictly inside")
-    return AxisConfig(name, N, tuple(map(tuple, Q.tolist())), R, state_min, state_max, lo, hi)
+    return AxisConfig(name, N, max_iter, tuple(map(tuple, Q.tolist())), R, state_min, state_max, lo, hi)
 
 
 def _build(tree: dict) -> Config:
@@ -239,7 +240,6 @@ def _build(tree: dict) -> Config:
         alpha=_number(s, "alpha", "osqp", lo=0.0, hi=2.0, lo_open=True),
         eps_abs=_number(s, "eps_abs", "osqp", lo=0.0),
         eps_rel=_number(s, "eps_rel", "osqp", lo=0.0),
-        max_iter=_number(s, "max_iter", "osqp", lo=1, hi=100000, integer=True),
         check_termination=_number(s, "check_termination", "osqp", lo=1, hi=100000, integer=True),
         scaling=_number(s, "scaling", "osqp", lo=0, hi=100, integer=True),
         angle_margin=_number(s, "angle_margin", "osqp", lo=0.0, hi=0.01),
@@ -276,6 +276,11 @@ def _build(tree: dict) -> Config:
         ipopt_max_iter=positive("ipopt_max_iter", integer=True),
     )
     return Config(plant, Ts, d["input_box"], round_digits, axes, observer, osqp, limits, nmpc, tree)
+
+
+def uniform_caps(cap: int) -> dict:
+    """Overrides giving every axis the same ADMM iteration cap (for worst-case measurements)."""
+    return {"axes": {a: {"max_iter": cap} for a in AXES}}
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:

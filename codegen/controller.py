@@ -47,12 +47,12 @@ class StepResult:
     solve_time_c_us: float | None = None
 
 
-def osqp_settings(design: Design) -> dict:
-    """The OSQP settings of every axis, exactly those the generated C carries."""
+def osqp_settings(design: Design, axis: str) -> dict:
+    """The OSQP settings of an axis, exactly those its generated workspace carries."""
     s = design.config.osqp
     return dict(rho=s.rho, sigma=s.sigma, alpha=s.alpha, eps_abs=s.eps_abs, eps_rel=s.eps_rel,
-                max_iter=s.max_iter, check_termination=s.check_termination, scaling=s.scaling,
-                adaptive_rho=False, polishing=False, warm_starting=True, verbose=False)
+                max_iter=design.config.axes[axis].max_iter, check_termination=s.check_termination,
+                scaling=s.scaling, adaptive_rho=False, polishing=False, warm_starting=True, verbose=False)
 
 
 def make_solver(ax: AxisDesign, settings: dict) -> osqp.OSQP:
@@ -139,13 +139,12 @@ class ReferenceController:
 
     def __init__(self, design: Design):
         self.design = design
-        self.settings = osqp_settings(design)
         self.bounds = {a: plausibility_bounds(design, a) for a in AXES}
         self.reset()
 
     def reset(self) -> None:
         d = self.design
-        self.solvers = {a: make_solver(d.axes[a], self.settings) for a in AXES}
+        self.solvers = {a: make_solver(d.axes[a], osqp_settings(d, a)) for a in AXES}
         self.estimator = True
         self.xhat = np.zeros(3)           # [vz, pz, d]
         self.xhat_valid = False           # initialized from the first good measurement

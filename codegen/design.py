@@ -26,6 +26,7 @@ class AxisDesign:
     name: str
     sub: Subsystem
     N: int
+    max_iter: int              # ADMM iteration cap per control step
     Q: np.ndarray              # (n, n)
     R: float
     K: np.ndarray              # (1, n), LQR law v = K x
@@ -69,7 +70,7 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     margin = config.osqp.angle_margin
     qp = build_qp(sub.name, round_sig(sub.A, digits), round_sig(sub.B, digits), K, ac.N,
                   lo, hi, smin + margin, smax - margin, Xf.Xf, digits)
-    return AxisDesign(sub.name, sub, ac.N, Q, ac.R, K, P, lo, hi, smin, smax, tightening, Xf, tmap, qp)
+    return AxisDesign(sub.name, sub, ac.N, ac.max_iter, Q, ac.R, K, P, lo, hi, smin, smax, tightening, Xf, tmap, qp)
 
 
 def design(config: Config) -> Design:

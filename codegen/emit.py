@@ -57,7 +57,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         raise ValueError(f"axis {a}: the C step assumes q = 0 (the prestabilized QP)")
     bounds, ref_bound = plausibility_bounds(d, a)
     return dict(
-        name=a, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
+        name=a, max_iter=ax.max_iter, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
         n_input=qp.rows["input"][1] - qp.rows["input"][0], n_state=qp.rows["state"][1] - qp.rows["state"][0],
         per_stage=qp.state_rows_per_stage,
         output=int(np.argmax(ax.sub.C[0])), index=list(ax.sub.index),
@@ -78,7 +78,7 @@ def render_context(d: Design, real: str) -> dict:
     axes = [_axis_context(d, a, real) for a in AXES]
     return dict(
         config_hash=cfg.hash, real=real, Ts=c_number(cfg.Ts, real), N=max(ax.N for ax in d.axes.values()),
-        max_iter=cfg.osqp.max_iter, check_termination=cfg.osqp.check_termination,
+        check_termination=cfg.osqp.check_termination,
         u_min=c_number(cfg.plant.u_min, real), u_max=c_number(cfg.plant.u_max, real),
         statuses=sorted(st.NAMES.items()),
         osqp_status=sorted((s.name, code) for s, code in OSQP_STATUS.items()),
@@ -95,10 +95,9 @@ def render_context(d: Design, real: str) -> dict:
 
 def _emit_osqp(d: Design, folder: Path, real: str) -> None:
     """OSQP codegen of every axis into folder/: library sources once, one prefixed workspace each."""
-    settings = osqp_settings(d)
     for i, a in enumerate(AXES):
         # a fresh setup: a solver that has solved would bake its iterates into the workspace
-        solver = make_solver(d.axes[a], settings)
+        solver = make_solver(d.axes[a], osqp_settings(d, a))
         solver.codegen(str(folder), parameters="vectors", extension_name=None, prefix=f"{a}_",
                        use_float=(real == "float"), include_codegen_src=(i == 0), force_rewrite=True)
     # emosqp.c is an example main() for the last prefix, and OSQP's Makefile builds it: neither belongs.
@@ -121,7 +120,7 @@ def _manifest(d: Design, out: Path, real: str) -> dict:
         "tools": {name: importlib.metadata.version(name) for name in PINNED},
         "qp": {a: {"variables": d.axes[a].qp.nz, "constraints": d.axes[a].qp.nc,
                    "nnz_A": int(np.count_nonzero(d.axes[a].qp.A))} for a in AXES},
-        "osqp": {k: v for k, v in osqp_settings(d).items() if k != "verbose"},
+        "osqp": {a: {k: v for k, v in osqp_settings(d, a).items() if k != "verbose"} for a in AXES},
         "files": files,
     }
 

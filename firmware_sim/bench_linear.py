@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.config import AXES, load_config
+from codegen.config import AXES, load_config, uniform_caps
 from codegen.controller import ReferenceController, osqp_settings
 from codegen.design import design
 from codegen.emit import generate
@@ -32,6 +32,7 @@ from .plant import Plant
 from .scenario import load_scenario
 
 RESULTS = ROOT / "results"
+CAP_STUDY = 200                 # iterations per axis of the forced-to-the-cap variant
 REPLAY_C = Path(__file__).resolve().parent / "c" / "replay.c"
 
 
@@ -153,7 +154,8 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
     runs = {"python": replay(ReferenceController(d), seq)}
     for real in ("double", "float"):
         runs[f"c_{real}"] = replay(CController(generated_dir(cfg, real), profiling=True), seq)
-    result = {"scenario": scenario, "steps": len(seq["x"]), "cpu": pinned, "osqp": osqp_settings(d),
+    result = {"scenario": scenario, "steps": len(seq["x"]), "cpu": pinned,
+              "osqp": {a: osqp_settings(d, a) for a in AXES},
               "axes": {}, "full_step": {}}
     print(f"linear MPC benchmark on {scenario} ({len(seq['x'])} steps, every controller fed the same "
           f"states), {pinned}")
@@ -189,7 +191,7 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
     result["instructions"] = instruction_counts(cfg, seq)
     ins = result["instructions"]
     print(f"instructions per step (callgrind, float build): median {ins['per_step']['median']:.0f}, "
-          f"max {ins['per_step']['max']:.0f}; every axis at its cap ({ins['cap']} iterations): "
+          f"max {ins['per_step']['max']:.0f}; every axis at {ins['cap']} iterations: "
           f"{ins['at_cap']['median']:.0f} instructions, {ins['at_cap_c_clock_us']['median']:.0f} us")
     result["settings_study"] = settings_study()
     print(f"\nsettings study: the Python controller with one setting changed, closed loop on "
@@ -206,19 +208,20 @@ def run(out: Path = RESULTS / "bench_linear.json", scenario: str = "p1_path") ->
 
 
 def instruction_counts(cfg, seq: dict) -> dict:
-    """Callgrind over the recorded sequence (float build), and the worst case: every axis forced to
-    its cap (a variant generated with unreachable tolerances, same QPs and cap), in instructions
-    and in C-clock time."""
+    """Callgrind over the recorded sequence (float build), and every axis forced to run CAP_STUDY
+    iterations (a variant generated with unreachable tolerances, same QPs), in instructions and in
+    C-clock time: the cost of a cap, for choosing the caps."""
     per_step = callgrind_steps(generated_dir(cfg, "float"), seq["x"], seq["ref"], seq["estimator"], np.float32)
-    capped_cfg = load_config(overrides={"osqp": {"eps_abs": 1e-30, "eps_rel": 1e-30}})
+    capped_cfg = load_config(overrides={"osqp": {"eps_abs": 1e-30, "eps_rel": 1e-30}, **uniform_caps(CAP_STUDY)})
     head = {"x": seq["x"][:20], "ref": seq["ref"][:20], "estimator": seq["estimator"]}
     with tempfile.TemporaryDirectory() as tmp:
         gen = Path(tmp) / "capped"
         generate(capped_cfg, gen, "float")
         at_cap = callgrind_steps(gen, head["x"][:5], head["ref"][:5], seq["estimator"], np.float32)
         capped = replay(CController(gen), head)
-    assert (capped["iterations"] == cfg.osqp.max_iter).all()
-    return {"per_step": stats(per_step), "cap": cfg.osqp.max_iter, "at_cap": stats(at_cap),
+    assert (capped["iterations"] == CAP_STUDY).all()
+    return {"per_step": stats(per_step), "caps": {a: cfg.axes[a].max_iter for a in AXES},
+            "cap": CAP_STUDY, "at_cap": stats(at_cap),
             "at_cap_c_clock_us": stats(capped["c_us"])}
 
 

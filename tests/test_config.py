@@ -36,7 +36,7 @@ def test_override_file(tmp_path):
     ({"design": {"input_box": "big"}}, ["design.input_box", "'lp'"]),
     ({"design": {"Ts": -1.0}}, ["design.Ts"]),
     ({"observer": {"poles": [0.4, 0.5, 1.2]}}, ["observer.poles", "unit circle"]),
-    ({"osqp": {"max_iter": 2.5}}, ["osqp.max_iter", "integer"]),
+    ({"axes": {"x": {"max_iter": 2.5}}}, ["axes.x.max_iter", "integer"]),
     ({"axes": {"w": {}}}, ["axes.w", "allowed"]),
 ])
 def test_bad_values_name_the_key(over, words):

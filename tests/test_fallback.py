@@ -3,7 +3,7 @@ the governed LQR fallback keeps the tilt and rotor limits and the scenarios stil
 import numpy as np
 import pytest
 
-from codegen.config import load_config
+from codegen.config import load_config, uniform_caps
 from codegen.controller import ReferenceController, fallback
 from codegen.design import design
 from firmware_sim.c_controller import CController, generated_dir
@@ -18,7 +18,7 @@ ANGLE_BOUND = 0.035 + 1e-4
 
 @pytest.fixture(scope="module")
 def tight():
-    return design(load_config(overrides={"osqp": {"max_iter": CAP}}))
+    return design(load_config(overrides=uniform_caps(CAP)))
 
 
 @pytest.mark.parametrize("kind", ["python", "c-float"])

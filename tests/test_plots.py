@@ -1,5 +1,5 @@
 """Figures: every run directory can be plotted (also a biased run and one that fell back)."""
-from codegen.config import load_config
+from codegen.config import load_config, uniform_caps
 from codegen.controller import ReferenceController
 from codegen.design import design
 from firmware_sim.metrics import compute_metrics
@@ -25,7 +25,7 @@ def test_run_figures(tmp_path, default_design):
 
 def test_run_that_fell_back(tmp_path):
     """Cap 2 iterations: many solves fail; the status panel shows it and nothing raises."""
-    d = design(load_config(overrides={"osqp": {"max_iter": 2}}))
+    d = design(load_config(overrides=uniform_caps(2)))
     m = _fly(d, "r1_x_pos", tmp_path / "fallback")
     assert m["status_counts"]["max_iter"] > 0
     assert [p.name for p in plot_run(tmp_path / "fallback", tmp_path / "figs")] == ["response.png"]

@@ -1,0 +1,646 @@
+"""Processor-in-the-loop: the generated linear controller cross-compiled for a Cortex-M4F
+(STM32F405 memory map) and run on qemu-system-arm, stepped from Python like any other controller.
+
+Pieces (sources in firmware_sim/target/):
+    startup.s, stm32f405.ld, firmware.c   the firmware image around libquad_mpc.a
+    insn_count.c                          a QEMU TCG plugin counting instructions between calls
+                                          of the firmware's marker function pil_mark
+
+`ensure_toolchain()` installs the cross compiler, newlib and QEMU from Debian when missing;
+`build_firmware()` builds an image (cached under build/target/ by content and flags);
+`PILController` runs one QEMU for its whole life and implements the controller protocol of
+firmware_sim.runner (reset, set_estimator, step -> StepResult). `python -m firmware_sim.pil`
+(`make target`) measures footprint, instructions per step and per ADMM iteration, PIL parity
+with the host float build, and writes results/target.json.
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import re
+import select
+import shutil
+import struct
+import subprocess
+import tempfile
+import time
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from codegen.config import AXES, load_config, uniform_caps
+from codegen.controller import StepResult
+from codegen.design import design
+
+from .c_controller import CController, generated_dir
+from .cbuild import ROOT
+from .plant import Plant
+from .scenario import load_scenario
+
+TARGET_SRC = Path(__file__).resolve().parent / "target"
+BUILD_ROOT = ROOT / "build" / "target"
+RESULTS = ROOT / "results"
+
+APT_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")
+NEWLIB_NANO_SPECS = Path("/usr/lib/arm-none-eabi/newlib/nano.specs")
+CC, AR, NM, SIZE, OBJDUMP = ("arm-none-eabi-gcc", "arm-none-eabi-ar", "arm-none-eabi-nm",
+                             "arm-none-eabi-size", "arm-none-eabi-objdump")
+QEMU = "qemu-system-arm"
+MACHINE = "netduinoplus2"          # STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM
+CPU_HZ = 168e6                      # STM32F405 maximum core clock, also QEMU's SysTick clock here
+
+ARCH_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
+# -ffp-contract=off: no fused multiply-adds, as in the host build the PIL run is compared with.
+# -fsingle-precision-constant: OSQP writes unsuffixed constants (1.0 - alpha, 0.5 * x) that would
+# otherwise be computed in double, i.e. in soft-float __aeabi_d* routines on this FPU.
+# Sections per function and object, so the link drops what the controller never calls.
+CFLAGS = ARCH_FLAGS + ("-ffp-contract=off", "-fsingle-precision-constant", "-ffunction-sections",
+                       "-fdata-sections", "-Wdouble-promotion")
+# -O2, from the study `make target` repeats on P1: -O3 saves 0.3% of the instructions for 1.3 kB
+# more flash, -Os costs 15% more instructions to save 1.8 kB (of 1 MB); -funroll-loops (tried
+# once) saves 6.5% but triples OSQP's code, which on the chip would outgrow the 1 kB ART cache
+# in front of the flash's wait states.
+OPT = "-O2"
+OWN_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror")
+LDFLAGS = ("--specs=nano.specs", "-nostartfiles", "-Wl,--gc-sections")
+
+FLASH = (0x08000000, 1024 * 1024)
+RAM = (0x20000000, 128 * 1024)
+
+# Protocol of firmware.c: little-endian 32-bit words, the first the command.
+CMD_INIT, CMD_ESTIMATOR, CMD_STEP, CMD_STACK, CMD_QUIT = 1, 2, 3, 4, 5
+STEP_REPLY = struct.Struct("<I4f4i4ifI")
+PROFILE_MARKS = 10                  # per step: before, 4 axes x (before, after), after
+
+
+def ensure_toolchain() -> None:
+    """Install the Cortex-M cross compiler, newlib (nano) and QEMU from Debian when any is missing
+    (apt-get, as root). Host gcc, which builds the QEMU plugin, is assumed present."""
+    if shutil.which(CC) and shutil.which(QEMU) and NEWLIB_NANO_SPECS.exists():
+        return
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    subprocess.run(["apt-get", "update", "-qq"], check=True, env=env)
+    subprocess.run(["apt-get", "install", "-y", "-qq", "--no-install-recommends", *APT_PACKAGES],
+                   check=True, env=env)
+
+
+def _key(*parts) -> str:
+    """12 hex digits of SHA-256 over bytes, file contents (Paths) and strings."""
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(p.read_bytes() if isinstance(p, Path) else str(p).encode())
+    return h.hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """A linked PIL image and what it was built from."""
+    elf: Path
+    map_file: Path
+    library: Path                   # libquad_mpc.a (the controller's objects) next to its objects
+    gen_dir: Path                   # the copy of the generated tree it was built from
+    cflags: tuple                   # flags of the controller's objects
+    profiling: bool                 # built with -DQUAD_MPC_PROFILING (markers around every axis)
+    mark: int                       # address of pil_mark's first instruction
+    warnings: str                   # compiler diagnostics of the whole build (empty when clean)
+
+
+def _snapshot(gen_dir: Path, dest: Path, tries: int = 5) -> None:
+    """Copy the generated tree into dest, every file checked against the SHA-256 in its manifest:
+    another process may regenerate (swap out) gen_dir while this one builds from it."""
+    for _ in range(tries):
+        try:
+            manifest = (gen_dir / "manifest.json").read_bytes()
+            for rel, entry in json.loads(manifest)["files"].items():
+                data = (gen_dir / rel).read_bytes()
+                if hashlib.sha256(data).hexdigest() != entry["sha256"]:
+                    raise ValueError(f"{rel} does not match the manifest")
+                (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+                (dest / rel).write_bytes(data)
+            (dest / "manifest.json").write_bytes(manifest)
+            return
+        except (OSError, ValueError):
+            shutil.rmtree(dest, ignore_errors=True)
+            time.sleep(0.5)
+    raise RuntimeError(f"{gen_dir} kept changing while it was copied")
+
+
+def _build(out: Path, cflags: tuple) -> None:
+    """Cross-compile out/src (a generated tree) with its Makefile into out/lib, compile the
+    firmware and link out/firmware.elf; every compiler diagnostic goes to out/build.log."""
+    src, lib = out / "src", out / "lib"
+    steps = [
+        ["make", "-s", "-C", str(src), f"BUILD={lib}", f"CC={CC}", f"AR={AR}", f"CFLAGS={' '.join(cflags)}"],
+        [CC, *cflags, *OWN_CFLAGS, f"-I{src}", "-c", str(TARGET_SRC / "firmware.c"), "-o", str(out / "firmware.o")],
+        [CC, *ARCH_FLAGS, "-c", str(TARGET_SRC / "startup.s"), "-o", str(out / "startup.o")],
+        [CC, *ARCH_FLAGS, *LDFLAGS, "-T", str(TARGET_SRC / "stm32f405.ld"), f"-Wl,-Map={out / 'firmware.map'}",
+         str(out / "startup.o"), str(out / "firmware.o"), str(lib / "libquad_mpc.a"), "-lm",
+         "-o", str(out / "firmware.elf")],
+    ]
+    diagnostics = []
+    for cmd in steps:
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        diagnostics.append(r.stderr)
+        if r.returncode != 0:
+            raise RuntimeError(f"target build failed: {' '.join(cmd)}\n{r.stdout}{r.stderr}")
+    (out / "build.log").write_text("".join(diagnostics))
+
+
+def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False) -> Firmware:
+    """Cross-compile the controller generated in gen_dir (float build) with its own Makefile and
+    link it with the firmware. Built from a checked copy of gen_dir in a temporary folder, then
+    moved to build/target/<key> (key: manifest, firmware sources, flags), where later calls find it."""
+    ensure_toolchain()
+    cflags = (opt,) + CFLAGS + (("-DQUAD_MPC_PROFILING",) if profiling else ())
+    own = [TARGET_SRC / name for name in ("firmware.c", "startup.s", "stm32f405.ld")]
+    BUILD_ROOT.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=BUILD_ROOT))
+    try:
+        _snapshot(Path(gen_dir).resolve(), tmp / "src")
+        out = BUILD_ROOT / _key(tmp / "src" / "manifest.json", *own, " ".join(cflags))
+        if not (out / "firmware.elf").exists():
+            _build(tmp, cflags)
+            try:
+                os.replace(tmp, out)
+            except OSError:
+                pass                # another process finished the same build first
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    elf = out / "firmware.elf"
+    return Firmware(elf, out / "firmware.map", out / "lib" / "libquad_mpc.a", out / "src", cflags,
+                    profiling, symbol_address(elf, "pil_mark"), (out / "build.log").read_text())
+
+
+def symbol_address(elf: Path, name: str) -> int:
+    """Address of a function's first instruction (the Thumb bit cleared)."""
+    out = subprocess.run([NM, str(elf)], capture_output=True, text=True, check=True).stdout
+    m = re.search(rf"^([0-9a-f]+) [Tt] {re.escape(name)}$", out, re.M)
+    if m is None:
+        raise ValueError(f"{elf} has no function {name}")
+    return int(m.group(1), 16) & ~1
+
+
+def build_plugin() -> Path:
+    """The instruction-counting QEMU plugin, built with the host gcc (cached by source)."""
+    src = TARGET_SRC / "insn_count.c"
+    so = BUILD_ROOT / f"insn_count-{_key(src)}.so"
+    if not so.exists():
+        BUILD_ROOT.mkdir(parents=True, exist_ok=True)
+        tmp = so.with_name(f".{so.name}.{os.getpid()}")       # then renamed: never seen half-written
+        subprocess.run(["gcc", "-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
+                        "-fvisibility=hidden", str(src), "-o", str(tmp)], check=True)
+        os.replace(tmp, so)
+    return so
+
+
+def _shutdown(proc: subprocess.Popen, fds: list, workdir: str) -> None:
+    """Stop QEMU (asking the firmware first), close the pipes [requests, replies] (None where not
+    open), reap the child and remove the working folder."""
+    if proc.poll() is None and fds[0] is not None:
+        try:
+            os.write(fds[0], struct.pack("<I", CMD_QUIT))
+        except OSError:
+            pass                    # the firmware is gone already; wait() below reaps it
+    for i, fd in enumerate(fds):
+        if fd is not None:
+            os.close(fd)
+            fds[i] = None
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    shutil.rmtree(workdir, ignore_errors=True)
+
+
+class PILController:
+    """The firmware on qemu-system-arm behind the controller protocol (reset, set_estimator, step).
+
+    One QEMU process runs from construction to close() (or garbage collection, or the end of a
+    `with` block). With `count_instructions`, the plugin counts the instructions of every
+    quad_mpc_step (self.instructions: int; with a profiling image also self.axis_instructions,
+    per axis x, y, z, yaw, each including the few instructions of the profiling call itself), and
+    StepResult.solve_time_c_us is that count at CPU_HZ and one instruction per cycle. With
+    `icount`, QEMU runs with -icount shift=0 (one instruction per virtual nanosecond), so the
+    SysTick ticks reported per step (self.systick) measure instructions too: ticks * 1e9 / CPU_HZ.
+    """
+
+    def __init__(self, firmware: Firmware, count_instructions: bool = False, icount: bool = False,
+                 timeout_s: float = 60.0):
+        ensure_toolchain()
+        self.firmware = firmware
+        self.name = "pil-float"
+        self.timeout_s = timeout_s
+        self.instructions = None
+        self.axis_instructions = None
+        self.systick = None
+        plugin = build_plugin() if count_instructions else None
+        self._workdir = tempfile.mkdtemp(prefix="pil.")
+        work = Path(self._workdir)
+        os.mkfifo(work / "pil.in")
+        os.mkfifo(work / "pil.out")
+        cmd = [QEMU, "-M", MACHINE, "-display", "none", "-monitor", "none", "-serial", "null",
+               "-semihosting-config", "enable=on,target=native", "-kernel", str(firmware.elf)]
+        if icount:
+            cmd += ["-icount", "shift=0"]
+        self._marks = None
+        if count_instructions:
+            cmd += ["-plugin", f"{plugin},mark={firmware.mark:#x},out={work / 'marks.txt'}"]
+        self._log = open(work / "qemu.log", "wb")
+        self._proc = subprocess.Popen(cmd, cwd=work, stdin=subprocess.DEVNULL, stdout=self._log,
+                                      stderr=subprocess.STDOUT)
+        self._fds = [None, None]    # host ends: requests (write), replies (read)
+        self._finalizer = weakref.finalize(self, _shutdown, self._proc, self._fds, self._workdir)
+        try:
+            self._connect(work)
+        except Exception:
+            self._finalizer()
+            raise
+        if count_instructions:
+            self._marks = open(work / "marks.txt")
+
+    def _connect(self, work: Path) -> None:
+        """Open the host ends of the pipes without ever blocking, so that a QEMU that fails to start
+        is an error, not a hang: the replies end first (a non-blocking read open returns at once,
+        and the firmware's open for writing then finds a reader), then the requests end, retried
+        until the firmware has opened it for reading. Both are blocking afterwards."""
+        deadline = time.monotonic() + self.timeout_s
+        self._fds[1] = os.open(work / "pil.out", os.O_RDONLY | os.O_NONBLOCK)
+        while self._fds[0] is None:
+            try:
+                # fails (ENXIO) until the firmware has opened its reading end
+                self._fds[0] = os.open(work / "pil.in", os.O_WRONLY | os.O_NONBLOCK)
+            except OSError:
+                if self._proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"QEMU did not start: {self._qemu_log()}") from None
+                time.sleep(0.01)
+        for fd in self._fds:
+            fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+
+    def _qemu_log(self) -> str:
+        self._log.flush()
+        return (Path(self._workdir) / "qemu.log").read_text(errors="replace")
+
+    def _request(self, payload: bytes, reply_len: int) -> bytes:
+        os.write(self._fds[0], payload)
+        data = b""
+        while len(data) < reply_len:
+            ready, _, _ = select.select([self._fds[1]], [], [], self.timeout_s)
+            chunk = os.read(self._fds[1], reply_len - len(data)) if ready else b""
+            if not chunk:
+                raise RuntimeError(f"no reply from the firmware (QEMU exit status {self._proc.poll()}): "
+                                   f"{self._qemu_log()}")
+            data += chunk
+        if struct.unpack_from("<I", data)[0] != struct.unpack_from("<I", payload)[0]:
+            raise RuntimeError("firmware replied to another command")
+        return data
+
+    def reset(self) -> None:
+        self._request(struct.pack("<I", CMD_INIT), 4)
+
+    def set_estimator(self, enabled: bool) -> None:
+        self._request(struct.pack("<II", CMD_ESTIMATOR, 1 if enabled else 0), 4)
+
+    def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
+        """One control step on the target: x (12,) and ref (4,) are sent as float32."""
+        values = np.concatenate((np.asarray(x, dtype=np.float32), np.asarray(ref, dtype=np.float32)))
+        reply = STEP_REPLY.unpack(self._request(struct.pack("<I16f", CMD_STEP, *values.tolist()),
+                                                STEP_REPLY.size))
+        u, status, iterations, d_hat, self.systick = reply[1:5], reply[5:9], reply[9:13], reply[13], reply[14]
+        time_us = None
+        if self._marks is not None:
+            marks = [int(self._marks.readline()) for _ in range(PROFILE_MARKS if self.firmware.profiling else 2)]
+            self.instructions = marks[-1] - marks[0]
+            if self.firmware.profiling:
+                self.axis_instructions = [marks[2 + 2 * a] - marks[1 + 2 * a] for a in range(4)]
+            time_us = self.instructions / CPU_HZ * 1e6
+        return StepResult(np.array(u, dtype=float), np.array(status, dtype=int),
+                          np.array(iterations, dtype=int), float(d_hat), time_us)
+
+    def stack(self) -> tuple[int, int]:
+        """(bytes of stack used since reset, the stack's size), from the painted stack."""
+        _, used, size = struct.unpack("<III", self._request(struct.pack("<I", CMD_STACK), 12))
+        return used, size
+
+    @property
+    def returncode(self) -> int | None:
+        """QEMU's exit status once it has stopped (0 after close()), else None."""
+        return self._proc.poll()
+
+    def close(self) -> None:
+        """Stop QEMU and clean up; the controller is unusable afterwards."""
+        if self._marks is not None:
+            self._marks.close()
+            self._marks = None
+        self._finalizer()
+        self._log.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---- footprint ----
+
+def _component(path: str) -> str:
+    """The footprint component of an object of the image: a path, or archive(member) as the
+    linker map names objects taken from a library."""
+    archive, _, member = path.rstrip(")").partition("(")
+    if member and Path(archive).name != "libquad_mpc.a":
+        return "libc"                       # newlib (libc_nano, libm) and libgcc
+    name = Path(member or archive).name
+    if name.endswith("_workspace.o"):
+        return f"workspace_{name[:-len('_workspace.o')]}"
+    if name == "quad_mpc.o":
+        return "glue"
+    if name in ("firmware.o", "startup.o"):
+        return "firmware"
+    return "osqp"
+
+
+def object_sizes(fw: Firmware) -> dict:
+    """arm-none-eabi-size of the controller's objects (as compiled, before linking), summed per
+    component: {component: {text, data, bss}} in bytes."""
+    out = subprocess.run([SIZE, "-t", str(fw.library)], capture_output=True, text=True, check=True).stdout
+    sizes = {}
+    for line in out.splitlines()[1:-1]:
+        text, data, bss, _, _, name = line.split()[:6]      # name: "x.o (ex .../libquad_mpc.a)"
+        entry = sizes.setdefault(_component(f"libquad_mpc.a({name})"), {"text": 0, "data": 0, "bss": 0})
+        entry["text"] += int(text)
+        entry["data"] += int(data)
+        entry["bss"] += int(bss)
+    return sizes
+
+
+# An input section in the linker map: "[ .name] 0xADDRESS 0xSIZE object", the name on the line
+# before when it is long.
+_MAP_INPUT = re.compile(r"^ (?:\S+)?\s+0x[0-9a-f]+\s+0x([0-9a-f]+)\s+(\S+\.o\)?)$")
+
+
+def linked_sizes(fw: Firmware) -> dict:
+    """Bytes per component in the linked image, from the linker map: flash (code, constants and
+    the initial values of .data) and RAM (.data and .bss; the stack is counted separately)."""
+    text = fw.map_file.read_text()
+    sizes, output = {}, None
+    for line in text[text.index("Linker script and memory map"):].splitlines():
+        if line[:1] not in ("", " "):
+            output = line.split()[0]        # an output section starts in column 0
+            continue
+        m = _MAP_INPUT.match(line)
+        if m is None or output not in (".isr_vector", ".text", ".rodata", ".data", ".bss"):
+            continue
+        entry = sizes.setdefault(_component(m.group(2)), {"flash": 0, "ram": 0})
+        size = int(m.group(1), 16)
+        entry["flash"] += size if output != ".bss" else 0
+        entry["ram"] += size if output in (".data", ".bss") else 0
+    return sizes
+
+
+def section_extents(elf: Path) -> dict:
+    """{section: (address, size)} of the sections of an image that occupy memory
+    (arm-none-eabi-size -A; debug and attribute sections sit at address 0 and are left out)."""
+    out = subprocess.run([SIZE, "-A", str(elf)], capture_output=True, text=True, check=True).stdout
+    sections = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0].startswith(".") and parts[2].isdigit() and int(parts[2]) > 0:
+            sections[parts[0]] = (int(parts[2]), int(parts[1]))
+    return sections
+
+
+def footprint(fw: Firmware, stack_used: int) -> dict:
+    """Flash and RAM of the image and of the controller alone (bytes). RAM of the controller is
+    its .data and .bss plus the measured stack high-water mark of a control step; for comparison,
+    what it would be if the read-only workspace arrays were not placed in flash (stm32f405.ld)."""
+    sec = section_extents(fw.elf)
+    flash = sum(sec[s][1] for s in (".isr_vector", ".text", ".rodata", ".data") if s in sec)
+    linked = linked_sizes(fw)
+    controller = ("osqp", "glue", "libc") + tuple(c for c in linked if c.startswith("workspace_"))
+    ctl_flash = sum(linked[c]["flash"] for c in controller if c in linked)
+    ctl_ram = sum(linked[c]["ram"] for c in controller if c in linked)
+    objects = object_sizes(fw)
+    as_emitted = sum(v["data"] + v["bss"] for v in objects.values()) + linked.get("libc", {"ram": 0})["ram"]
+    return {"image": {"flash_bytes": flash,
+                      "ram_bytes": sec.get(".data", (0, 0))[1] + sec.get(".bss", (0, 0))[1]
+                      + sec[".stack"][1],
+                      "sections": {s: {"address": a, "bytes": n} for s, (a, n) in sec.items()}},
+            "flash_bytes": ctl_flash, "ram_bytes": ctl_ram + stack_used,
+            "data_bss_bytes": ctl_ram, "stack_bytes": stack_used, "stack_reserved_bytes": sec[".stack"][1],
+            "ram_bytes_if_workspaces_stayed_in_ram": as_emitted + stack_used,
+            "linked": linked, "objects": objects}
+
+
+# ---- measurements (make target) ----
+
+def lockstep(pil: PILController, host, d, scenario: str) -> dict:
+    """Fly `scenario` with the host controller `host` on the nonlinear plant and feed the PIL
+    controller the same state and reference at every sample. Arrays per sample k: u_host, u_pil
+    (K, 4), status_/iterations_ host and pil (K, 4), instructions (K,) and axis_instructions
+    (K, 4) when the PIL counts them, systick (K,); the states x (K, 12) and references ref (K, 4)."""
+    sc = load_scenario(ROOT / "scenarios" / f"{scenario}.toml")
+    plant = Plant(d.config.plant, d.config.Ts, rotor_bias=sc.rotor_bias)
+    for ctl in (host, pil):
+        ctl.reset()
+        ctl.set_estimator(sc.estimator_enabled)
+    rows = {k: [] for k in ("x", "ref", "u_host", "u_pil", "status_host", "status_pil", "iterations_host",
+                            "iterations_pil", "instructions", "axis_instructions", "systick")}
+    x = sc.x0_vector()
+    for k in range(round(sc.duration_s / d.config.Ts)):
+        ref = sc.reference(k * d.config.Ts)
+        rh, rp = host.step(x, ref), pil.step(x, ref)
+        for name, value in (("x", x), ("ref", ref), ("u_host", rh.u), ("u_pil", rp.u), ("status_host", rh.status),
+                            ("status_pil", rp.status), ("iterations_host", rh.iterations),
+                            ("iterations_pil", rp.iterations), ("instructions", pil.instructions),
+                            ("axis_instructions", pil.axis_instructions), ("systick", pil.systick)):
+            rows[name].append(value)
+        x = plant.step(x, rh.u)
+    return {k: np.array(v) for k, v in rows.items() if v[0] is not None}
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, dtype=float)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def parity(run: dict) -> dict:
+    """How far the PIL run is from the host float build in one lockstep run."""
+    du = np.abs(run["u_pil"] - run["u_host"])
+    return {"steps": len(du), "max_abs_du": float(du.max()),
+            "steps_with_other_status": int((run["status_pil"] != run["status_host"]).any(axis=1).sum()),
+            "steps_with_other_iterations": int((run["iterations_pil"] != run["iterations_host"]).any(axis=1).sum())}
+
+
+def stack_probe(pil: PILController) -> tuple[int, int]:
+    """Drive the paths a closed loop may not reach (non-finite input, unreachable target, every
+    axis far from its target) after the runs so far; returns pil.stack()."""
+    x = np.zeros(12)
+    pil.step(np.full(12, np.nan), np.zeros(4))
+    pil.step(x, np.array([0.0, 0.0, 50.0, 0.0]))
+    pil.step(x, np.array([5.0, -5.0, 3.0, 3.0]))
+    return pil.stack()
+
+
+def capped_config(cap, check_termination: int | None = None):
+    """The default config with tolerances no solve can reach, so every axis runs exactly its cap
+    (`cap`: one for all axes, or axis -> cap) of ADMM iterations; termination checked every
+    iteration (the default) unless told otherwise."""
+    osqp = {"eps_abs": 1e-30, "eps_rel": 1e-30}
+    if check_termination is not None:
+        osqp["check_termination"] = check_termination
+    caps = {"axes": {a: {"max_iter": c} for a, c in cap.items()}} if isinstance(cap, dict) else uniform_caps(cap)
+    return load_config(overrides={"osqp": osqp, **caps})
+
+
+def capped_counts(config, states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(instructions per step (K,), per axis (K, 4)) of a capped variant (profiling image) stepped
+    over the given states from one reset; checks that every axis ran to its cap."""
+    fw = build_firmware(generated_dir(config, "float"), profiling=True)
+    steps, axes = [], []
+    with PILController(fw, count_instructions=True) as pil:
+        pil.reset()
+        for x, ref in zip(states, refs):
+            r = pil.step(x, ref)
+            if not (r.iterations == [config.axes[a].max_iter for a in AXES]).all():
+                raise RuntimeError(f"capped variant stopped before its cap: {r.iterations}")
+            steps.append(pil.instructions)
+            axes.append(pil.axis_instructions)
+    return np.array(steps), np.array(axes)
+
+
+def iteration_cost(states: np.ndarray, refs: np.ndarray, caps=(10, 20),
+                   check_termination: int | None = None) -> dict:
+    """Instructions per ADMM iteration per axis (x, y, z, yaw), from two capped variants stepped
+    over the same states: per state the difference over the difference in iterations, then the
+    largest over the states (the cost varies by a few percent with the data); `fixed` is the
+    largest rest of an axis step (targets, QP vectors, warm start, fallback). The worst case of an
+    axis at cap K is then at most fixed + K * per_iteration."""
+    lo, hi = caps
+    a_lo = capped_counts(capped_config(lo, check_termination), states, refs)[1]
+    a_hi = capped_counts(capped_config(hi, check_termination), states, refs)[1]
+    slope = (a_hi - a_lo) / (hi - lo)
+    fixed = a_lo - lo * slope
+    return {"caps": list(caps), "per_iteration": slope.max(axis=0).tolist(),
+            "fixed": fixed.max(axis=0).tolist()}
+
+
+def uniform_cap(cost: dict, budget: float) -> int:
+    """The largest iteration cap, the same on every axis, whose bound sum(fixed + cap *
+    per_iteration) stays within `budget` instructions per step."""
+    return int((budget - sum(cost["fixed"])) // sum(cost["per_iteration"]))
+
+
+BUDGET = 1.68e6                     # instructions per step, all four axes, worst case
+
+
+def measure(out: Path = RESULTS / "target.json") -> dict:
+    """Everything `make target` reports (see the module docstring); writes `out`."""
+    ensure_toolchain()
+    cfg = load_config()
+    d = design(cfg)
+    gen = generated_dir(cfg, "float")
+    host = CController(gen)
+    fw = build_firmware(gen)
+    result = {"machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
+                         f"{_version([QEMU, '--version'])}",
+              "compiler": _version([CC, "--version"]), "cflags": list(fw.cflags),
+              "ldflags": list(LDFLAGS), "cpu_hz": CPU_HZ}
+
+    runs, par = {}, {}
+    with PILController(fw, count_instructions=True) as pil:
+        for name in ("p1_path", "d1_path"):
+            runs[name] = lockstep(pil, host, d, name)
+            par[name] = parity(runs[name])
+        stack_used, _ = stack_probe(pil)
+    p1 = runs["p1_path"]
+    with PILController(build_firmware(gen, profiling=True), count_instructions=True) as pil:
+        axes = lockstep(pil, host, d, "p1_path")
+    with PILController(fw, count_instructions=True, icount=True) as pil:
+        ticked = lockstep(pil, host, d, "p1_path")
+    ratio = ticked["systick"] * 1e9 / CPU_HZ / ticked["instructions"]
+
+    result.update(footprint(fw, stack_used))
+    ins = _stats(p1["instructions"])
+    result["instructions_per_step"] = dict(ins, scenario="p1_path", steps=len(p1["instructions"]))
+    result["time_per_step_us"] = {k: ins[k] / CPU_HZ * 1e6 for k in ("median", "p99", "max")}
+    result["time_assumption"] = "one cycle per instruction at 168 MHz (a lower bound on the M4)"
+    result["axes"] = {a: {"instructions": _stats(axes["axis_instructions"][:, i]),
+                          "iterations": _stats(axes["iterations_pil"][:, i])}
+                      for i, a in enumerate(AXES)}
+    result["systick_cross_check"] = {"icount": "shift=0", "steps": len(ratio),
+                                     "ticks_as_instructions_over_plugin_min": float(ratio.min()),
+                                     "ticks_as_instructions_over_plugin_max": float(ratio.max())}
+    result["parity_vs_host_float"] = par
+
+    head = slice(0, 20)
+    cost = iteration_cost(p1["x"][head], p1["ref"][head])
+    unchecked = iteration_cost(p1["x"][head], p1["ref"][head], check_termination=1000)
+    cap = uniform_cap(cost, BUDGET)
+    at_cap = capped_counts(capped_config(cap), p1["x"][head], p1["ref"][head])[0]
+    caps = {a: cfg.axes[a].max_iter for a in AXES}
+    at_default = capped_counts(capped_config(caps), p1["x"][:5], p1["ref"][:5])[0]
+    result["iterations"] = {
+        "per_iteration": dict(zip(AXES, cost["per_iteration"])),
+        "fixed_per_axis_step": dict(zip(AXES, cost["fixed"])),
+        "per_iteration_without_termination_check": dict(zip(AXES, unchecked["per_iteration"])),
+        "caps": caps,
+        "every_axis_at_default_cap_max": float(at_default.max()),
+        "budget": BUDGET, "uniform_cap_within_budget": cap,
+        "every_axis_at_that_cap_max": float(at_cap.max()),
+    }
+
+    study = {}
+    for opt in ("-Os", "-O2", "-O3"):
+        variant = build_firmware(gen, opt=opt)
+        with PILController(variant, count_instructions=True) as pil:
+            counts = lockstep(pil, host, d, "p1_path")["instructions"]
+        study[opt] = dict(_stats(counts), flash_bytes=footprint(variant, 0)["flash_bytes"])
+    result["optimization_study"] = study
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"linear": result}, indent=1) + "\n")
+    return result
+
+
+def _version(cmd) -> str:
+    return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.splitlines()[0]
+
+
+def print_report(r: dict) -> None:
+    """The numbers of measure() as a short table."""
+    ins, it = r["instructions_per_step"], r["iterations"]
+    print(f"target: {r['machine']}\ncflags: {' '.join(r['cflags'])}")
+    print(f"controller: flash {r['flash_bytes']} B, RAM {r['ram_bytes']} B (.data+.bss "
+          f"{r['data_bss_bytes']} B + stack high-water {r['stack_bytes']} B of {r['stack_reserved_bytes']} B reserved); "
+          f"{r['ram_bytes_if_workspaces_stayed_in_ram']} B if the read-only workspace arrays stayed in RAM")
+    for comp, v in sorted(r["linked"].items()):
+        print(f"  {comp:<14} flash {v['flash']:>7} B  RAM {v['ram']:>6} B")
+    print(f"instructions per step on {ins['scenario']} ({ins['steps']} steps): median {ins['median']:.0f}, "
+          f"p99 {ins['p99']:.0f}, max {ins['max']:.0f}; at 168 MHz and 1 cycle/instruction: median "
+          f"{r['time_per_step_us']['median']:.0f} us, max {r['time_per_step_us']['max']:.0f} us")
+    for a, v in r["axes"].items():
+        print(f"  {a:<4} instructions median {v['instructions']['median']:>8.0f} max {v['instructions']['max']:>8.0f}"
+              f"   iterations median {v['iterations']['median']:.0f} max {v['iterations']['max']:.0f}   "
+              f"per ADMM iteration {it['per_iteration'][a]:.0f} ({it['per_iteration_without_termination_check'][a]:.0f}"
+              f" without the termination check), fixed {it['fixed_per_axis_step'][a]:.0f}")
+    print(f"every axis at the cap of {it['default_cap']}: {it['every_axis_at_default_cap_max']:.0f} instructions per step; "
+          f"budget {it['budget']:.0f}: uniform cap {it['uniform_cap_within_budget']} "
+          f"(measured {it['every_axis_at_that_cap_max']:.0f})")
+    x = r["systick_cross_check"]
+    print(f"SysTick ticks at 168 MHz under -icount shift=0, as instructions, over the plugin's count: "
+          f"{x['ticks_as_instructions_over_plugin_min']:.6f} to {x['ticks_as_instructions_over_plugin_max']:.6f}")
+    for name, p in r["parity_vs_host_float"].items():
+        print(f"PIL vs host float SIL, {name}: max |du| {p['max_abs_du']:.2e}, steps with other status "
+              f"{p['steps_with_other_status']}, other iterations {p['steps_with_other_iterations']}")
+    for opt, v in r["optimization_study"].items():
+        print(f"  {opt}: instructions per step median {v['median']:.0f} max {v['max']:.0f}, flash {v['flash_bytes']} B")
+
+
+if __name__ == "__main__":
+    print_report(measure())
+    print(f"wrote {RESULTS / 'target.json'}")

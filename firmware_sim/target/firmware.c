@@ -1,0 +1,195 @@
+/*
+ * firmware.c - processor-in-the-loop main of the generated linear controller on a Cortex-M4F.
+ *
+ * The host (firmware_sim/pil.py) runs this image on qemu-system-arm and talks to it through two
+ * named pipes in QEMU's working directory, opened with ARM semihosting: PIPE_IN carries requests,
+ * PIPE_OUT replies. Every message is a sequence of little-endian 32-bit words, the first one the
+ * command:
+ *
+ *   CMD_INIT       ->  CMD_INIT                        quad_mpc_init()
+ *   CMD_ESTIMATOR e -> CMD_ESTIMATOR                   quad_mpc_set_estimator(e)
+ *   CMD_STEP x[12] ref[4] (float)
+ *                  ->  CMD_STEP u[4] (float) status[4] iterations[4] (int) d_hat (float)
+ *                      systick (SysTick ticks at the CPU clock spent in quad_mpc_step)
+ *   CMD_STACK      ->  CMD_STACK used size (bytes: stack high-water mark since reset, budget)
+ *   CMD_QUIT       ->  (none; the emulator exits with status 0)
+ *
+ * Semihosting lives here only; the controller's objects make no system call. pil_mark() is the
+ * marker the instruction-counting QEMU plugin watches: it is called right before and after every
+ * quad_mpc_step, and (built with -DQUAD_MPC_PROFILING) before and after every axis.
+ */
+#include <stdint.h>
+
+#include "quad_mpc.h"
+
+enum { CMD_INIT = 1, CMD_ESTIMATOR = 2, CMD_STEP = 3, CMD_STACK = 4, CMD_QUIT = 5 };
+
+#define PIPE_IN "pil.in"
+#define PIPE_OUT "pil.out"
+
+/* ARM semihosting operations and exit reasons */
+enum { SYS_OPEN = 0x01, SYS_WRITE = 0x05, SYS_READ = 0x06, SYS_EXIT = 0x18 };
+enum { OPEN_READ_BINARY = 1, OPEN_WRITE_BINARY = 5 };
+#define ADP_APPLICATION_EXIT 0x20026u
+#define ADP_RUNTIME_ERROR 0x20023u
+
+/* SysTick: a 24-bit down counter, here at the processor clock */
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+#define SYST_MASK 0x00FFFFFFu
+
+#define STACK_PAINT 0x5AC3A5C3u     /* as startup.s paints it */
+extern uint32_t _stack_limit[], _stack_top[];
+
+static int32_t semihost(uint32_t op, uintptr_t arg)
+{
+    register uint32_t r0 __asm__("r0") = op;
+    register uintptr_t r1 __asm__("r1") = arg;
+    __asm__ volatile("bkpt 0xab" : "+r"(r0) : "r"(r1) : "memory");
+    return (int32_t)r0;
+}
+
+static void stop(uint32_t reason)
+{
+    semihost(SYS_EXIT, reason);
+    for (;;) {
+    }
+}
+
+static int32_t open_file(const char *name, uint32_t len, uint32_t mode)
+{
+    uintptr_t block[3] = { (uintptr_t)name, mode, len };
+    return semihost(SYS_OPEN, (uintptr_t)block);
+}
+
+/* Read exactly len bytes: a pipe may deliver a message in parts. Stops the emulator at end of
+ * file (the host closed its end) or on an error. */
+static void read_exact(int32_t fd, void *buf, uint32_t len)
+{
+    uint8_t *p = buf;
+    while (len > 0) {
+        uintptr_t block[3] = { (uintptr_t)fd, (uintptr_t)p, len };
+        int32_t left = semihost(SYS_READ, (uintptr_t)block);
+        if (left < 0 || (uint32_t)left >= len) {
+            stop(ADP_APPLICATION_EXIT);
+        }
+        p += len - (uint32_t)left;
+        len = (uint32_t)left;
+    }
+}
+
+static void write_all(int32_t fd, const void *buf, uint32_t len)
+{
+    uintptr_t block[3] = { (uintptr_t)fd, (uintptr_t)buf, len };
+    if (semihost(SYS_WRITE, (uintptr_t)block) != 0) {
+        stop(ADP_RUNTIME_ERROR);
+    }
+}
+
+/* The marker: its first instruction is what the plugin watches. noipa keeps every call (and keeps
+ * the compiler from folding it with another empty function). */
+__attribute__((noinline, noipa)) void pil_mark(void)
+{
+    __asm__ volatile("" ::: "memory");
+}
+
+#ifdef QUAD_MPC_PROFILING
+/* The step calls this with event 0 before and 1 after each axis, in axis order; the host knows
+ * that order, so the marker needs no arguments. */
+void quad_mpc_profile(int event, int axis)
+{
+    (void)event;
+    (void)axis;
+    pil_mark();
+}
+#endif
+
+/* Bytes of the painted stack that were written since reset (the stack grows down). */
+static uint32_t stack_used(void)
+{
+    const uint32_t *p = _stack_limit;
+    while (p < _stack_top && *p == STACK_PAINT) {
+        p++;
+    }
+    return (uint32_t)((uintptr_t)_stack_top - (uintptr_t)p);
+}
+
+/* One control step: 16 words in (x, ref), 15 words out. */
+static void step(int32_t in, int32_t out)
+{
+    union word { float f; int32_t i; uint32_t u; };
+    union word request[16], reply[15];
+    quad_real x[12], ref[4], u[4];
+    quad_mpc_info info;
+    uint32_t t0, t1;
+    int i;
+
+    read_exact(in, request, sizeof request);
+    for (i = 0; i < 12; i++) {
+        x[i] = request[i].f;
+    }
+    for (i = 0; i < 4; i++) {
+        ref[i] = request[12 + i].f;
+    }
+    t0 = SYST_CVR;
+    pil_mark();
+    quad_mpc_step(x, ref, u, &info);
+    pil_mark();
+    t1 = SYST_CVR;
+
+    reply[0].u = CMD_STEP;
+    for (i = 0; i < 4; i++) {
+        reply[1 + i].f = u[i];
+        reply[5 + i].i = info.status[i];
+        reply[9 + i].i = info.iterations[i];
+    }
+    reply[13].f = info.d_hat;
+    reply[14].u = (t0 - t1) & SYST_MASK;
+    write_all(out, reply, sizeof reply);
+}
+
+int main(void)
+{
+    int32_t in, out;
+    uint32_t command, enabled, reply[3];
+
+    SYST_RVR = SYST_MASK;
+    SYST_CVR = 0;
+    SYST_CSR = 5u;              /* enabled, processor clock, no interrupt */
+
+    /* The host opens its ends in the same order, so the two opens meet. */
+    in = open_file(PIPE_IN, sizeof PIPE_IN - 1, OPEN_READ_BINARY);
+    out = open_file(PIPE_OUT, sizeof PIPE_OUT - 1, OPEN_WRITE_BINARY);
+    if (in < 0 || out < 0) {
+        stop(ADP_RUNTIME_ERROR);
+    }
+    for (;;) {
+        read_exact(in, &command, sizeof command);
+        reply[0] = command;
+        switch (command) {
+        case CMD_INIT:
+            quad_mpc_init();
+            write_all(out, reply, sizeof reply[0]);
+            break;
+        case CMD_ESTIMATOR:
+            read_exact(in, &enabled, sizeof enabled);
+            quad_mpc_set_estimator(enabled != 0);
+            write_all(out, reply, sizeof reply[0]);
+            break;
+        case CMD_STEP:
+            step(in, out);
+            break;
+        case CMD_STACK:
+            reply[1] = stack_used();
+            reply[2] = (uint32_t)((uintptr_t)_stack_top - (uintptr_t)_stack_limit);
+            write_all(out, reply, sizeof reply);
+            break;
+        case CMD_QUIT:
+            stop(ADP_APPLICATION_EXIT);
+            break;
+        default:
+            stop(ADP_RUNTIME_ERROR);
+        }
+    }
+}

@@ -1,0 +1,197 @@
+"""The Cortex-M4F target: build hygiene and footprint (static, from the objects and the image), and
+the firmware on qemu-system-arm: stack high-water mark, instruction counting, parity with the host
+float build and SPEC §5 in the loop.
+
+The cross toolchain and QEMU are installed from Debian when missing (firmware_sim.pil
+.ensure_toolchain, the same step as `make target`), so nothing here is skipped.
+Budgets: the controller's RAM (.data + .bss + measured stack) within 64 kB; the stack high-water
+mark of a control step within STACK_BUDGET (the linker script reserves twice that).
+"""
+import os
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen.model import IDX
+from firmware_sim import pil
+from firmware_sim.c_controller import CController, generated_dir
+from firmware_sim.metrics import compute_metrics
+from firmware_sim.runner import run_scenario
+from firmware_sim.scenario import MPC_PATH_CORNERS, load_scenario
+from conftest import SCENARIOS
+
+RAM_BUDGET = 64 * 1024          # bytes, the whole linear controller
+STACK_BUDGET = 1024             # bytes, high-water mark of main + quad_mpc_step
+ANGLE_BOUND = 0.035 + 1e-4      # rad, as tests/test_scenarios.py
+# What the controller's objects may take from outside themselves: the float libm call of the
+# glue (yaw modulo 2 pi) and the compiler's block helpers.
+ALLOWED_EXTERNALS = {"fmodf", "memset", "memcpy"}
+
+
+@pytest.fixture(scope="module")
+def toolchain():
+    pil.ensure_toolchain()
+
+
+@pytest.fixture(scope="module")
+def gen_dir(default_design):
+    return generated_dir(default_design.config, "float")
+
+
+@pytest.fixture(scope="module")
+def firmware(toolchain, gen_dir):
+    return pil.build_firmware(gen_dir)
+
+
+@pytest.fixture(scope="module")
+def lockstep_runs(firmware, gen_dir, default_design):
+    """P1 and D1 flown by the host float build, the PIL fed the same states; then the paths a
+    closed loop may not reach, and the stack high-water mark after all of them."""
+    host = CController(gen_dir)
+    with pil.PILController(firmware) as target:
+        runs = {name: pil.lockstep(target, host, default_design, name) for name in ("p1_path", "d1_path")}
+        stack = pil.stack_probe(target)
+    return runs, stack
+
+
+@pytest.fixture(scope="module")
+def pil_fly(firmware, default_design):
+    """pil_fly(scenario) -> (run, metrics): the scenario flown in closed loop by the PIL."""
+    cache = {}
+    with pil.PILController(firmware) as target:
+        def _fly(name):
+            if name not in cache:
+                sc = load_scenario(SCENARIOS / f"{name}.toml")
+                run = run_scenario(sc, target, default_design.config.plant, default_design.config.Ts)
+                cache[name] = run, compute_metrics(run)
+            return cache[name]
+        yield _fly
+
+
+def _tool(*cmd) -> str:
+    return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+
+
+def test_build_is_warning_free(firmware):
+    """Everything compiles without a diagnostic, -Wdouble-promotion included (our own C with
+    -Werror): no float silently computed in double."""
+    assert "-Wdouble-promotion" in firmware.cflags
+    assert firmware.warnings == ""
+
+
+def test_controller_objects_reference_no_heap_stdio_or_soft_double(firmware):
+    """The generated library (OSQP, workspaces, glue) references no malloc/free/printf, no
+    soft-double routine and nothing outside itself but ALLOWED_EXTERNALS."""
+    undefined = set(_tool(pil.NM, "-u", str(firmware.library)).split()) - {"U"}
+    undefined = {s for s in undefined if not s.endswith(":")}
+    defined = {line.split()[-1] for line in _tool(pil.NM, "--defined-only", str(firmware.library)).splitlines()
+               if len(line.split()) == 3}
+    external = undefined - defined
+    assert not {"malloc", "calloc", "realloc", "free", "printf", "puts", "sprintf"} & external
+    assert not [s for s in external if s.startswith("__aeabi_d")]
+    assert external <= ALLOWED_EXTERNALS, external
+
+
+def test_controller_objects_make_no_system_calls(firmware):
+    """No semihosting (bkpt) or supervisor call (svc) in the controller's code: only the firmware
+    main talks to the host."""
+    code = _tool(pil.OBJDUMP, "-d", str(firmware.library))
+    assert not re.search(r"\t(bkpt|svc)\b", code)
+
+
+def test_image_links_no_soft_double_and_no_heap(firmware):
+    symbols = {line.split()[-1] for line in _tool(pil.NM, str(firmware.elf)).splitlines()}
+    assert not [s for s in symbols if s.startswith("__aeabi_d")]
+    assert not {"malloc", "free", "_sbrk", "printf"} & symbols
+
+
+def test_image_fits_the_memory_map(firmware):
+    """Vector table at the start of flash, every section inside flash or main SRAM (the CCM is not
+    used), and the controller's static RAM leaves room for its stack within RAM_BUDGET."""
+    sections = pil.section_extents(firmware.elf)
+    assert sections[".isr_vector"][0] == pil.FLASH[0]
+    for name, (address, size) in sections.items():
+        region = pil.FLASH if address < pil.RAM[0] else pil.RAM
+        assert region[0] <= address and address + size <= region[0] + region[1], name
+    # .data is stored in flash too, right after the other flash sections
+    flash_end = max(a + n for a, n in sections.values() if a < pil.RAM[0]) + sections[".data"][1]
+    assert flash_end <= pil.FLASH[0] + pil.FLASH[1]
+    fp = pil.footprint(firmware, STACK_BUDGET)
+    assert fp["ram_bytes"] <= RAM_BUDGET
+    assert set(fp["objects"]) == {"osqp", "glue", "workspace_x", "workspace_y", "workspace_z", "workspace_yaw"}
+
+
+def test_workspace_arrays_placed_in_flash_are_read_only(gen_dir):
+    """stm32f405.ld keeps the workspaces' matrices, KKT factor, rho and scaling in flash, which is
+    right only while OSQP is generated in embedded mode 1 (vectors updated, matrices fixed)."""
+    configure = (gen_dir / "osqp" / "osqp_configure.h").read_text()
+    assert re.search(r"^#define OSQP_EMBEDDED_MODE 1$", configure, re.M)
+
+
+def test_stack_high_water_mark_within_budget(lockstep_runs, firmware):
+    _, (used, size) = lockstep_runs
+    assert 0 < used <= STACK_BUDGET <= size // 2
+    assert pil.footprint(firmware, used)["ram_bytes"] <= RAM_BUDGET
+
+
+@pytest.mark.parametrize("name", ("p1_path", "d1_path"))
+def test_pil_matches_the_host_float_build(lockstep_runs, name):
+    """Same states in, the rotor commands of the target agree with the host float build (gcc -O2
+    -ffp-contract=off) to 1e-4 at every step."""
+    run = lockstep_runs[0][name]
+    assert len(run["u_pil"]) == 200
+    assert np.abs(run["u_pil"] - run["u_host"]).max() <= 1e-4
+
+
+def test_instruction_counts_agree_with_systick(toolchain, gen_dir, default_design):
+    """On P1 the plugin's count per step (profiling image) splits into the four axes plus the
+    merge and observer, and agrees with the SysTick ticks at 168 MHz under -icount shift=0 (one
+    instruction per virtual ns: a tick is about 6 instructions)."""
+    fw = pil.build_firmware(gen_dir, profiling=True)
+    with pil.PILController(fw, count_instructions=True, icount=True) as target:
+        run = pil.lockstep(target, CController(gen_dir), default_design, "p1_path")
+    total, axes = run["instructions"], run["axis_instructions"].sum(axis=1)
+    assert (0 < axes).all() and (axes < total).all() and (total < axes + 2000).all()
+    assert np.abs(run["systick"] * 1e9 / pil.CPU_HZ - total).max() <= 0.001 * total.max()
+    assert target.returncode == 0
+
+
+def test_qemu_stops_cleanly(firmware):
+    """close() ends QEMU through the firmware (exit status 0) and removes the pipes' folder."""
+    target = pil.PILController(firmware)
+    target.reset()
+    workdir = target._workdir
+    target.close()
+    assert target.returncode == 0
+    assert not os.path.exists(workdir)
+
+
+def _constraints_hold(m):
+    return (m["rotor_min"] >= 0.0 and m["rotor_max"] <= 1.5
+            and m["max_abs_roll_rad"] <= ANGLE_BOUND and m["max_abs_pitch_rad"] <= ANGLE_BOUND)
+
+
+def test_pil_flies_the_path(pil_fly):
+    """SPEC §5 P1 in the loop on the target, with the checks of tests/test_scenarios.py."""
+    run, m = pil_fly("p1_path")
+    xy = run.x[:, [IDX["px"], IDX["py"]]]
+    dist = np.array([np.min(np.linalg.norm(xy - c, axis=1)) for c in MPC_PATH_CORNERS[1:-1]])
+    assert dist.max() < 0.2, dist
+    assert np.linalg.norm(xy[-1] - MPC_PATH_CORNERS[-1]) < 0.25
+    assert _constraints_hold(m)
+    assert m["status_counts"]["solved"] >= 0.95 * 4 * m["steps"]
+
+
+def test_pil_removes_the_rotor_bias_on_the_path(pil_fly):
+    """SPEC §5 D1 in the loop on the target: with a -0.1 rotor bias and the estimator the z error
+    stays within 1 mm of the unbiased run once the observer has converged (t >= 8 s)."""
+    biased, mb = pil_fly("d1_path")
+    clean, _ = pil_fly("p1_path_est")
+    z, r = IDX["pz"], 2
+    after = biased.t >= 8.0
+    e_biased = biased.x[:, z] - biased.ref[:, r]
+    e_clean = clean.x[:, z] - clean.ref[:, r]
+    assert np.abs(e_biased - e_clean)[after].max() < 1e-3
+    assert _constraints_hold(mb)
