@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 SCENARIO ?= scenarios/p1_path.toml
 CONTROLLER ?= c
 
-.PHONY: setup design generate sil demo bench report test clean
+.PHONY: setup design generate sil demo bench toolchain target report test clean
 
 setup: $(STAMP)
 
@@ -39,8 +39,17 @@ bench: generate
 	$(PY) -m firmware_sim.bench_linear
 	$(PY) -m firmware_sim.bench_nmpc
 
+# Cross toolchain and emulator from Debian (as root), when missing
+toolchain: setup
+	$(PY) -c 'from firmware_sim.pil import ensure_toolchain; ensure_toolchain()'
+
+# The controller on a Cortex-M4F in QEMU: footprint, instructions per step and per iteration,
+# the flight profile's worst case, PIL parity -> results/target.json
+target: generate toolchain
+	$(PY) -m firmware_sim.pil
+
 # report/index.html: refreshes the benchmarks, flies its scenarios, draws its figures
-report: bench
+report: bench target
 	$(QUADMPC) report
 
 test: setup

@@ -21,17 +21,25 @@ SCENARIOS = ROOT / "scenarios"
 DEMO_SCENARIOS = ("r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg",
                   "r1_yaw_pos", "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all", "p1_path",
                   "d1_t1_z", "d1_t1_z_noest", "d1_t1_all", "d1_path", "d1_path_noest")
-CONTROLLERS = ("python", "c") + NMPC_CONTROLLERS
+CONTROLLERS = ("python", "c", "pil") + NMPC_CONTROLLERS
 
 
 def make_controller(kind: str, d, real: str = "float"):
     """The controller `kind` for design d: the Python reference, the generated linear C
-    (float/double), or an NMPC (rti C, sqp C, IPOPT; see firmware_sim.nmpc_sil)."""
+    (float/double) on the host, the same C on the emulated Cortex-M4F (pil: its step time is the
+    instruction count at 168 MHz), or an NMPC (rti C, sqp C, IPOPT; see firmware_sim.nmpc_sil)."""
     if kind == "python":
         return ReferenceController(d)
     if kind == "c":
         from .c_controller import CController, generated_dir
         return CController(generated_dir(d.config, real))
+    if kind == "pil":
+        if real != "float":
+            raise ValueError("the PIL target runs the float build only")
+        from .c_controller import generated_dir
+        from .pil import PILController, build_firmware, ensure_toolchain
+        ensure_toolchain()
+        return PILController(build_firmware(generated_dir(d.config, "float")), count_instructions=True)
     if kind in NMPC_CONTROLLERS:
         return make_nmpc_controller(kind, d.config, real=real)
     raise ValueError(f"unknown controller {kind!r}; allowed: {', '.join(CONTROLLERS)}")
@@ -95,7 +103,7 @@ def cmd_sil(args) -> int:
     print(pin_to_one_core())
     d = design(load_config(args.config))
     run, metrics = fly(Path(args.scenario), make_controller(args.controller, d, args.real), d)
-    metrics["controller"] = f"{args.controller}-{args.real}" if args.controller in ("c", "nmpc") else args.controller
+    metrics["controller"] = f"{args.controller}-{args.real}" if args.controller in ("c", "nmpc", "pil") else args.controller
     write_outputs(run, metrics, Path(args.out))
     print(format_table([(run.scenario, metrics)]))
     print(f"wrote {args.out}/metrics.json and trajectory.csv")

@@ -38,7 +38,9 @@ from codegen.design import design
 
 from .c_controller import CController, generated_dir
 from .cbuild import ROOT
+from .metrics import compute_metrics
 from .plant import Plant
+from .runner import run_scenario
 from .scenario import load_scenario
 
 TARGET_SRC = Path(__file__).resolve().parent / "target"
@@ -538,6 +540,31 @@ def uniform_cap(cost: dict, budget: float) -> int:
 BUDGET = 1.68e6                     # instructions per step, all four axes, worst case
 
 
+FLIGHT = ROOT / "configs" / "flight.toml"
+
+
+def flight_profile(p1: dict) -> dict:
+    """configs/flight.toml on the target: the worst case with every axis at its cap (measured over
+    the first 20 P1 states, where the x/y QPs are hardest), and P1 flown in the loop with it."""
+    cfg = load_config(FLIGHT)
+    caps = {a: cfg.axes[a].max_iter for a in AXES}
+    head = slice(0, 20)
+    worst = capped_counts(capped_config(caps), p1["x"][head], p1["ref"][head])[0]
+    d = design(cfg)
+    sc = load_scenario(ROOT / "scenarios" / "p1_path.toml")
+    with PILController(build_firmware(generated_dir(cfg, "float")), count_instructions=True) as pil:
+        run = run_scenario(sc, pil, d.config.plant, d.config.Ts)
+    m = compute_metrics(run)
+    return {"config": "configs/flight.toml", "caps": caps, "budget": BUDGET,
+            "every_axis_at_its_cap_max": float(worst.max()),
+            "p1_instructions_per_step": dict(zip(("median", "p99", "max"),
+                                                 (m["solve_time_c_us"][k] * CPU_HZ / 1e6 for k in ("median", "p99", "max")))),
+            "p1_steps_all_solved": float((run.status == 0).all(axis=1).mean()),
+            "p1_axis_solves_solved": float((run.status == 0).mean()),
+            "p1_max_abs_tilt_rad": max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]),
+            "p1_rotor_range": [m["rotor_min"], m["rotor_max"]]}
+
+
 def measure(out: Path = RESULTS / "target.json") -> dict:
     """Everything `make target` reports (see the module docstring); writes `out`."""
     ensure_toolchain()
@@ -594,6 +621,8 @@ def measure(out: Path = RESULTS / "target.json") -> dict:
         "every_axis_at_that_cap_max": float(at_cap.max()),
     }
 
+    result["flight_profile"] = flight_profile(p1)
+
     study = {}
     for opt in ("-Os", "-O2", "-O3"):
         variant = build_firmware(gen, opt=opt)
@@ -628,7 +657,7 @@ def print_report(r: dict) -> None:
               f"   iterations median {v['iterations']['median']:.0f} max {v['iterations']['max']:.0f}   "
               f"per ADMM iteration {it['per_iteration'][a]:.0f} ({it['per_iteration_without_termination_check'][a]:.0f}"
               f" without the termination check), fixed {it['fixed_per_axis_step'][a]:.0f}")
-    print(f"every axis at the cap of {it['default_cap']}: {it['every_axis_at_default_cap_max']:.0f} instructions per step; "
+    print(f"every axis at its default cap {it['caps']}: {it['every_axis_at_default_cap_max']:.0f} instructions per step; "
           f"budget {it['budget']:.0f}: uniform cap {it['uniform_cap_within_budget']} "
           f"(measured {it['every_axis_at_that_cap_max']:.0f})")
     x = r["systick_cross_check"]
@@ -637,6 +666,11 @@ def print_report(r: dict) -> None:
     for name, p in r["parity_vs_host_float"].items():
         print(f"PIL vs host float SIL, {name}: max |du| {p['max_abs_du']:.2e}, steps with other status "
               f"{p['steps_with_other_status']}, other iterations {p['steps_with_other_iterations']}")
+    f = r["flight_profile"]
+    print(f"flight profile ({f['config']}, caps {f['caps']}): every axis at its cap {f['every_axis_at_its_cap_max']:.0f} "
+          f"instructions per step (budget {f['budget']:.0f}); on P1 median {f['p1_instructions_per_step']['median']:.0f}, "
+          f"max {f['p1_instructions_per_step']['max']:.0f}, steps with every axis solved {f['p1_steps_all_solved']:.3f}, "
+          f"axis solves {f['p1_axis_solves_solved']:.3f}, max tilt {f['p1_max_abs_tilt_rad']:.5f} rad")
     for opt, v in r["optimization_study"].items():
         print(f"  {opt}: instructions per step median {v['median']:.0f} max {v['max']:.0f}, flash {v['flash_bytes']} B")
 

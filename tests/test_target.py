@@ -195,3 +195,36 @@ def test_pil_removes_the_rotor_bias_on_the_path(pil_fly):
     e_clean = clean.x[:, z] - clean.ref[:, r]
     assert np.abs(e_biased - e_clean)[after].max() < 1e-3
     assert _constraints_hold(mb)
+
+
+def test_flight_profile_fits_the_budget(toolchain, default_design):
+    """configs/flight.toml: with every axis forced to run to its cap (unreachable tolerances), a
+    step costs at most 1.68 M instructions on the target (half a 50 Hz period at 168 MHz), counted
+    by the plugin over the 20 hardest P1 states; instruction counts are repeatable, so asserted."""
+    from codegen.config import load_config
+    from firmware_sim.bench_linear import record
+
+    cfg = load_config(pil.FLIGHT)
+    caps = {a: cfg.axes[a].max_iter for a in ("x", "y", "z", "yaw")}
+    p1 = record(default_design, "p1_path")
+    worst, _ = pil.capped_counts(pil.capped_config(caps), p1["x"][:20], p1["ref"][:20])
+    assert worst.max() <= pil.BUDGET
+
+
+def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain):
+    """The flight profile flown on the target: P1 with many x/y solves at their cap; the governed
+    fallback keeps roll/pitch within 0.035 + 1e-4 rad and the rotors inside [0, 1.5], and most axis
+    solves still succeed."""
+    from codegen.config import load_config
+    from codegen.design import design
+
+    cfg = load_config(pil.FLIGHT)
+    d = design(cfg)
+    with pil.PILController(pil.build_firmware(generated_dir(cfg, "float")), count_instructions=True) as ctl:
+        run = run_scenario(load_scenario(SCENARIOS / "p1_path.toml"), ctl, d.config.plant, d.config.Ts)
+    m = compute_metrics(run)
+    assert m["status_counts"]["max_iter"] > 0
+    assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= ANGLE_BOUND
+    assert 0.0 <= m["rotor_min"] and m["rotor_max"] <= 1.5
+    assert (run.status == 0).mean() >= 0.9
+    assert m["solve_time_c_us"]["max"] * pil.CPU_HZ / 1e6 <= pil.BUDGET
