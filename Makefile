@@ -33,11 +33,13 @@ sil: generate
 demo: generate
 	$(QUADMPC) demo
 
-# Timing and instruction counts (callgrind needs valgrind, installed when missing)
+# Timing and instruction counts (callgrind needs valgrind, installed when missing); the peers
+# (TinyMPC, acados) get their own virtual environments under build/peers on first use
 bench: generate
 	command -v valgrind >/dev/null || (apt-get update -qq && apt-get install -y -qq --no-install-recommends valgrind)
 	$(PY) -m firmware_sim.bench_linear
 	$(PY) -m firmware_sim.bench_nmpc
+	$(PY) -m firmware_sim.bench_peers
 
 # Cross toolchain and emulator from Debian (as root), when missing
 toolchain: setup

@@ -183,7 +183,7 @@ def rti_pass(solver, N: int, us: float, segments) -> dict:
             t1 = time.perf_counter_ns()
             status = solver.solve()
             t2 = time.perf_counter_ns()
-            tot = float(solver.get_stats("time_tot"))
+            tot = float(np.asarray(solver.get_stats("time_tot")).ravel()[0])
             qp_iter = np.atleast_1d(solver.get_stats("qp_iter"))
             X, U = plan.read()
             t3 = time.perf_counter_ns()

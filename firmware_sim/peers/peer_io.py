@@ -16,14 +16,14 @@ FORMAT = 1
 _NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 
 
-def _plain(value):
+def plain(value):
     """value with numpy arrays/scalars turned into lists/floats/ints and non-finite floats into strings."""
     if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
         value = value.tolist()
     if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
         return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     return value
@@ -44,7 +44,7 @@ def write(path, kind: str, payload: dict) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"format": FORMAT, "kind": kind}
-    doc.update(_plain(payload))
+    doc.update(plain(payload))
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, allow_nan=False) + "\n")
     os.replace(tmp, path)
