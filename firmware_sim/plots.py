@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from codegen.model import wrap_angle  # noqa: E402
 
-from .scenario import MPC_PATH_CORNERS  # noqa: E402
+from .scenario import MPC_PATH_CORNERS, path_switch_times  # noqa: E402
 
 OUTPUTS = (("px", "ref_px", "x (m)"), ("py", "ref_py", "y (m)"), ("pz", "ref_pz", "z (m)"),
            ("yaw", "ref_yaw", "yaw (rad)"))
@@ -85,18 +85,30 @@ def plot_run(folder: str | Path, out: str | Path | None = None) -> list[Path]:
     fig.savefig(paths[0], dpi=90)
     plt.close(fig)
     if np.ptp(c["px"]) > 0.1 and np.ptp(c["py"]) > 0.1:
-        fig, ax = plt.subplots(figsize=(7, 4))
+        refs = np.unique(np.column_stack((c["ref_px"], c["ref_py"])).round(9), axis=0)
+        on_path = all(np.linalg.norm(MPC_PATH_CORNERS - r, axis=1).min() < 1e-9 for r in refs)
+        fig = plt.figure(figsize=(12, 4.5))
+        ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+        ax3.plot(c["px"], c["py"], c["pz"], label="flown")
+        ax3.plot(c["ref_px"], c["ref_py"], c["ref_pz"], color="0.6", ls="--", lw=0.8, label="reference")
+        ax3.set_xlabel("x (m)")
+        ax3.set_ylabel("y (m)")
+        ax3.set_zlabel("z (m)")
+        ax3.set_title("3-D view")
+        ax = fig.add_subplot(1, 2, 2)
         ax.plot(c["px"], c["py"], label="flown")
         ax.step(c["ref_px"], c["ref_py"], where="post", color="0.6", ls="--", lw=0.8, label="reference")
-        refs = np.unique(np.column_stack((c["ref_px"], c["ref_py"])).round(9), axis=0)
-        if all(np.linalg.norm(MPC_PATH_CORNERS - r, axis=1).min() < 1e-9 for r in refs):
+        if on_path:
             ax.plot(*MPC_PATH_CORNERS.T, "k.", ms=6, label="corners")
+            # the climb is min(t/Tf, 1) and corner k is reached at Tf s_k/S: its height is s_k/S
+            ax3.scatter(*MPC_PATH_CORNERS.T, path_switch_times(MPC_PATH_CORNERS, 1.0), color="k", s=6)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_aspect("equal")
         ax.legend(loc="best")
-        ax.set_title(f"{title}: top view")
+        ax.set_title("top view")
         ax.grid(alpha=0.3)
+        fig.suptitle(title)
         fig.tight_layout()
         paths.append(out / "path.png")
         fig.savefig(paths[-1], dpi=90)
