@@ -1,17 +1,22 @@
-"""Processor-in-the-loop: the generated linear controller cross-compiled for a Cortex-M4F
-(STM32F405 memory map) and run on qemu-system-arm, stepped from Python like any other controller.
+"""Processor-in-the-loop: a generated controller (the linear MPC, or the rti NMPC) cross-compiled
+for a Cortex-M4F (STM32F405 memory map) and run on qemu-system-arm, stepped from Python like any
+other controller.
 
 Pieces (sources in firmware_sim/target/):
-    startup.s, stm32f405.ld, firmware.c   the firmware image around libquad_mpc.a
+    startup.s, stm32f405.ld, firmware.c   the firmware image around libquad_mpc.a, or around
+                                          libquad_nmpc.a (firmware.c built with -DPIL_NMPC)
     insn_count.c                          a QEMU TCG plugin counting instructions between calls
                                           of the firmware's marker function pil_mark
 
 `ensure_toolchain()` installs the cross compiler, newlib and QEMU from Debian when missing;
-`build_firmware()` builds an image (cached under build/target/ by content and flags);
-`PILController` runs one QEMU for its whole life and implements the controller protocol of
-firmware_sim.runner (reset, set_estimator, step -> StepResult). `python -m firmware_sim.pil`
-(`make target`) measures footprint, instructions per step and per ADMM iteration, PIL parity
-with the host float build, and writes results/target.json.
+`build_firmware()` builds an image of either controller, told apart by the generated tree's
+manifest (cached under build/target/ by content and flags); `PILController` runs one QEMU for its
+whole life and implements the controller protocol of firmware_sim.runner (reset, set_estimator,
+step -> StepResult). `python -m firmware_sim.pil` (`make target`) measures, for both controllers,
+footprint, instructions per step (linear: also per ADMM iteration; NMPC: footprint per horizon N
+and the largest N that fits the RAM), PIL parity with the host float build, and writes
+results/target.json (`python -m firmware_sim.pil nmpc`: the NMPC part only, the rest of the
+file kept).
 """
 from __future__ import annotations
 
@@ -35,10 +40,12 @@ import numpy as np
 from codegen.config import AXES, load_config, uniform_caps
 from codegen.controller import StepResult
 from codegen.design import design
+from codegen.emit_nmpc import generate_nmpc, real_cflags
 
 from .c_controller import CController, generated_dir
 from .cbuild import ROOT
 from .metrics import compute_metrics
+from .nmpc_sil import NmpcC
 from .plant import Plant
 from .runner import run_scenario
 from .scenario import load_scenario
@@ -79,6 +86,30 @@ STEP_REPLY = struct.Struct("<I4f4i4ifI")
 PROFILE_MARKS = 10                  # per step: before, 4 axes x (before, after), after
 
 
+@dataclass(frozen=True)
+class Kind:
+    """What differs between the controllers firmware.c can wrap."""
+    name: str                       # "linear" or "nmpc"
+    library: str                    # the archive the generated Makefile builds
+    defines: tuple                  # for firmware.c
+
+
+# by the "generator" entry of the generated tree's manifest.json
+KINDS = {"quadmpc": Kind("linear", "libquad_mpc.a", ()),
+         "quadmpc nmpc": Kind("nmpc", "libquad_nmpc.a", ("-DPIL_NMPC",))}
+# footprint components of the controllers' objects; workspaces (*_workspace.o) and the rest of
+# libquad_mpc.a (OSQP) are named by _component
+COMPONENTS = {"quad_mpc.o": "glue", "quad_nmpc.o": "glue", "quad_nmpc_model.o": "model"}
+
+
+class LinkOverflow(RuntimeError):
+    """The image does not fit the memory map; overflow: {region: bytes} as the linker says."""
+
+    def __init__(self, message: str, overflow: dict):
+        super().__init__(message)
+        self.overflow = overflow
+
+
 def ensure_toolchain() -> None:
     """Install the Cortex-M cross compiler, newlib (nano) and QEMU from Debian when any is missing
     (apt-get, as root). Host gcc, which builds the QEMU plugin, is assumed present."""
@@ -103,10 +134,11 @@ class Firmware:
     """A linked PIL image and what it was built from."""
     elf: Path
     map_file: Path
-    library: Path                   # libquad_mpc.a (the controller's objects) next to its objects
+    controller: str                 # Kind.name: "linear" or "nmpc"
+    library: Path                   # libquad_mpc.a / libquad_nmpc.a (the controller's objects)
     gen_dir: Path                   # the copy of the generated tree it was built from
     cflags: tuple                   # flags of the controller's objects
-    profiling: bool                 # built with -DQUAD_MPC_PROFILING (markers around every axis)
+    profiling: bool                 # linear, built with -DQUAD_MPC_PROFILING (markers around every axis)
     mark: int                       # address of pil_mark's first instruction
     warnings: str                   # compiler diagnostics of the whole build (empty when clean)
 
@@ -131,16 +163,18 @@ def _snapshot(gen_dir: Path, dest: Path, tries: int = 5) -> None:
     raise RuntimeError(f"{gen_dir} kept changing while it was copied")
 
 
-def _build(out: Path, cflags: tuple) -> None:
+def _build(out: Path, cflags: tuple, kind: Kind) -> None:
     """Cross-compile out/src (a generated tree) with its Makefile into out/lib, compile the
-    firmware and link out/firmware.elf; every compiler diagnostic goes to out/build.log."""
+    firmware and link out/firmware.elf; every compiler diagnostic goes to out/build.log. A link
+    that overflows a memory region raises LinkOverflow."""
     src, lib = out / "src", out / "lib"
     steps = [
         ["make", "-s", "-C", str(src), f"BUILD={lib}", f"CC={CC}", f"AR={AR}", f"CFLAGS={' '.join(cflags)}"],
-        [CC, *cflags, *OWN_CFLAGS, f"-I{src}", "-c", str(TARGET_SRC / "firmware.c"), "-o", str(out / "firmware.o")],
+        [CC, *cflags, *OWN_CFLAGS, *kind.defines, f"-I{src}", "-c", str(TARGET_SRC / "firmware.c"),
+         "-o", str(out / "firmware.o")],
         [CC, *ARCH_FLAGS, "-c", str(TARGET_SRC / "startup.s"), "-o", str(out / "startup.o")],
         [CC, *ARCH_FLAGS, *LDFLAGS, "-T", str(TARGET_SRC / "stm32f405.ld"), f"-Wl,-Map={out / 'firmware.map'}",
-         str(out / "startup.o"), str(out / "firmware.o"), str(lib / "libquad_mpc.a"), "-lm",
+         str(out / "startup.o"), str(out / "firmware.o"), str(lib / kind.library), "-lm",
          "-o", str(out / "firmware.elf")],
     ]
     diagnostics = []
@@ -148,14 +182,20 @@ def _build(out: Path, cflags: tuple) -> None:
         r = subprocess.run(cmd, capture_output=True, text=True)
         diagnostics.append(r.stderr)
         if r.returncode != 0:
-            raise RuntimeError(f"target build failed: {' '.join(cmd)}\n{r.stdout}{r.stderr}")
+            message = f"target build failed: {' '.join(cmd)}\n{r.stdout}{r.stderr}"
+            overflow = re.findall(r"region `(\w+)' overflowed by (\d+) bytes", r.stderr)
+            if overflow:
+                raise LinkOverflow(message, {region: int(n) for region, n in overflow})
+            raise RuntimeError(message)
     (out / "build.log").write_text("".join(diagnostics))
 
 
 def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False) -> Firmware:
-    """Cross-compile the controller generated in gen_dir (float build) with its own Makefile and
-    link it with the firmware. Built from a checked copy of gen_dir in a temporary folder, then
-    moved to build/target/<key> (key: manifest, firmware sources, flags), where later calls find it."""
+    """Cross-compile the controller generated in gen_dir (float build; the linear MPC or the
+    NMPC, as its manifest says) with its own Makefile and link it with the firmware. Built from a
+    checked copy of gen_dir in a temporary folder, then moved to build/target/<key> (key:
+    manifest, firmware sources, flags), where later calls find it. The NMPC's Makefile adds its
+    real_cflags itself; in a float build they are already among CFLAGS."""
     ensure_toolchain()
     cflags = (opt,) + CFLAGS + (("-DQUAD_MPC_PROFILING",) if profiling else ())
     own = [TARGET_SRC / name for name in ("firmware.c", "startup.s", "stm32f405.ld")]
@@ -163,9 +203,13 @@ def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False) -> Fi
     tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=BUILD_ROOT))
     try:
         _snapshot(Path(gen_dir).resolve(), tmp / "src")
+        manifest = json.loads((tmp / "src" / "manifest.json").read_text())
+        kind = KINDS[manifest["generator"]]
+        if kind.name == "nmpc" and (profiling or manifest["real"] != "float"):
+            raise ValueError("the NMPC firmware is a float build without profiling")
         out = BUILD_ROOT / _key(tmp / "src" / "manifest.json", *own, " ".join(cflags))
         if not (out / "firmware.elf").exists():
-            _build(tmp, cflags)
+            _build(tmp, cflags, kind)
             try:
                 os.replace(tmp, out)
             except OSError:
@@ -173,7 +217,7 @@ def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False) -> Fi
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     elf = out / "firmware.elf"
-    return Firmware(elf, out / "firmware.map", out / "lib" / "libquad_mpc.a", out / "src", cflags,
+    return Firmware(elf, out / "firmware.map", kind.name, out / "lib" / kind.library, out / "src", cflags,
                     profiling, symbol_address(elf, "pil_mark"), (out / "build.log").read_text())
 
 
@@ -224,19 +268,25 @@ class PILController:
 
     One QEMU process runs from construction to close() (or garbage collection, or the end of a
     `with` block). With `count_instructions`, the plugin counts the instructions of every
-    quad_mpc_step (self.instructions: int; with a profiling image also self.axis_instructions,
-    per axis x, y, z, yaw, each including the few instructions of the profiling call itself), and
-    StepResult.solve_time_c_us is that count at CPU_HZ and one instruction per cycle. With
-    `icount`, QEMU runs with -icount shift=0 (one instruction per virtual nanosecond), so the
-    SysTick ticks reported per step (self.systick) measure instructions too: ticks * 1e9 / CPU_HZ.
+    quad_mpc_step / quad_nmpc_step (self.instructions: int; with a profiling image also
+    self.axis_instructions, per axis x, y, z, yaw, each including the few instructions of the
+    profiling call itself), and StepResult.solve_time_c_us is that count at CPU_HZ and one
+    instruction per cycle. With `icount`, QEMU runs with -icount shift=0 (one instruction per
+    virtual nanosecond), so the SysTick ticks reported per step (self.systick) measure
+    instructions too: ticks * 1e9 / CPU_HZ.
+
+    An NMPC image steps like firmware_sim.nmpc_sil.NmpcC: its one status and iteration count on
+    all four entries of the StepResult, d_hat 0; self.info is the step's quad_nmpc_info
+    {status, fallback, iterations, kkt} (None for the linear controller).
     """
 
     def __init__(self, firmware: Firmware, count_instructions: bool = False, icount: bool = False,
                  timeout_s: float = 60.0):
         ensure_toolchain()
         self.firmware = firmware
-        self.name = "pil-float"
+        self.name = "pil-float" if firmware.controller == "linear" else "pil-nmpc"
         self.timeout_s = timeout_s
+        self.info = None
         self.instructions = None
         self.axis_instructions = None
         self.systick = None
@@ -313,6 +363,9 @@ class PILController:
         reply = STEP_REPLY.unpack(self._request(struct.pack("<I16f", CMD_STEP, *values.tolist()),
                                                 STEP_REPLY.size))
         u, status, iterations, d_hat, self.systick = reply[1:5], reply[5:9], reply[9:13], reply[13], reply[14]
+        if self.firmware.controller == "nmpc":         # codes {status, fallback}, counts {iterations}
+            self.info = dict(status=status[0], fallback=status[1], iterations=iterations[0], kkt=d_hat)
+            status, iterations, d_hat = (status[0],) * 4, (iterations[0],) * 4, 0.0
         time_us = None
         if self._marks is not None:
             marks = [int(self._marks.readline()) for _ in range(PROFILE_MARKS if self.firmware.profiling else 2)]
@@ -354,13 +407,13 @@ def _component(path: str) -> str:
     """The footprint component of an object of the image: a path, or archive(member) as the
     linker map names objects taken from a library."""
     archive, _, member = path.rstrip(")").partition("(")
-    if member and Path(archive).name != "libquad_mpc.a":
+    if member and Path(archive).name not in {k.library for k in KINDS.values()}:
         return "libc"                       # newlib (libc_nano, libm) and libgcc
     name = Path(member or archive).name
     if name.endswith("_workspace.o"):
         return f"workspace_{name[:-len('_workspace.o')]}"
-    if name == "quad_mpc.o":
-        return "glue"
+    if name in COMPONENTS:
+        return COMPONENTS[name]
     if name in ("firmware.o", "startup.o"):
         return "firmware"
     return "osqp"
@@ -373,7 +426,7 @@ def object_sizes(fw: Firmware) -> dict:
     sizes = {}
     for line in out.splitlines()[1:-1]:
         text, data, bss, _, _, name = line.split()[:6]      # name: "x.o (ex .../libquad_mpc.a)"
-        entry = sizes.setdefault(_component(f"libquad_mpc.a({name})"), {"text": 0, "data": 0, "bss": 0})
+        entry = sizes.setdefault(_component(f"{fw.library.name}({name})"), {"text": 0, "data": 0, "bss": 0})
         entry["text"] += int(text)
         entry["data"] += int(data)
         entry["bss"] += int(bss)
@@ -417,25 +470,28 @@ def section_extents(elf: Path) -> dict:
 
 
 def footprint(fw: Firmware, stack_used: int) -> dict:
-    """Flash and RAM of the image and of the controller alone (bytes). RAM of the controller is
-    its .data and .bss plus the measured stack high-water mark of a control step; for comparison,
-    what it would be if the read-only workspace arrays were not placed in flash (stm32f405.ld)."""
+    """Flash and RAM of the image and of the controller alone (bytes; the controller: every
+    component but the firmware main and startup, libc included). RAM of the controller is its
+    .data and .bss plus the measured stack high-water mark of a control step; for the linear
+    controller, for comparison, what it would be if the read-only workspace arrays were not placed
+    in flash (stm32f405.ld)."""
     sec = section_extents(fw.elf)
     flash = sum(sec[s][1] for s in (".isr_vector", ".text", ".rodata", ".data") if s in sec)
     linked = linked_sizes(fw)
-    controller = ("osqp", "glue", "libc") + tuple(c for c in linked if c.startswith("workspace_"))
-    ctl_flash = sum(linked[c]["flash"] for c in controller if c in linked)
-    ctl_ram = sum(linked[c]["ram"] for c in controller if c in linked)
+    controller = [c for c in linked if c != "firmware"]
+    ctl_flash = sum(linked[c]["flash"] for c in controller)
+    ctl_ram = sum(linked[c]["ram"] for c in controller)
     objects = object_sizes(fw)
-    as_emitted = sum(v["data"] + v["bss"] for v in objects.values()) + linked.get("libc", {"ram": 0})["ram"]
-    return {"image": {"flash_bytes": flash,
-                      "ram_bytes": sec.get(".data", (0, 0))[1] + sec.get(".bss", (0, 0))[1]
-                      + sec[".stack"][1],
-                      "sections": {s: {"address": a, "bytes": n} for s, (a, n) in sec.items()}},
-            "flash_bytes": ctl_flash, "ram_bytes": ctl_ram + stack_used,
-            "data_bss_bytes": ctl_ram, "stack_bytes": stack_used, "stack_reserved_bytes": sec[".stack"][1],
-            "ram_bytes_if_workspaces_stayed_in_ram": as_emitted + stack_used,
-            "linked": linked, "objects": objects}
+    result = {"image": {"flash_bytes": flash,
+                        "ram_bytes": sec.get(".data", (0, 0))[1] + sec.get(".bss", (0, 0))[1]
+                        + sec[".stack"][1],
+                        "sections": {s: {"address": a, "bytes": n} for s, (a, n) in sec.items()}},
+              "flash_bytes": ctl_flash, "ram_bytes": ctl_ram + stack_used,
+              "data_bss_bytes": ctl_ram, "stack_bytes": stack_used, "stack_reserved_bytes": sec[".stack"][1]}
+    if fw.controller == "linear":
+        as_emitted = sum(v["data"] + v["bss"] for v in objects.values()) + linked.get("libc", {"ram": 0})["ram"]
+        result["ram_bytes_if_workspaces_stayed_in_ram"] = as_emitted + stack_used
+    return dict(result, linked=linked, objects=objects)
 
 
 # ---- measurements (make target) ----
@@ -499,20 +555,28 @@ def capped_config(cap, check_termination: int | None = None):
     return load_config(overrides={"osqp": osqp, **caps})
 
 
-def capped_counts(config, states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(instructions per step (K,), per axis (K, 4)) of a capped variant (profiling image) stepped
-    over the given states from one reset; checks that every axis ran to its cap."""
-    fw = build_firmware(generated_dir(config, "float"), profiling=True)
+def counts_at_cap(fw: Firmware, caps, states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(instructions per step (K,), per axis (K, 4) with a profiling image, else None) of the
+    image of a capped variant stepped over the given states from one reset; checks that every
+    step ran the iterations `caps` (4,: per axis; the NMPC's one count is on all four)."""
     steps, axes = [], []
     with PILController(fw, count_instructions=True) as pil:
         pil.reset()
         for x, ref in zip(states, refs):
             r = pil.step(x, ref)
-            if not (r.iterations == [config.axes[a].max_iter for a in AXES]).all():
+            if not (r.iterations == caps).all():
                 raise RuntimeError(f"capped variant stopped before its cap: {r.iterations}")
             steps.append(pil.instructions)
             axes.append(pil.axis_instructions)
-    return np.array(steps), np.array(axes)
+    return np.array(steps), (np.array(axes) if fw.profiling else None)
+
+
+def capped_counts(config, states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(instructions per step (K,), per axis (K, 4)) of a capped variant of the linear controller
+    (profiling image) stepped over the given states from one reset; checks that every axis ran to
+    its cap."""
+    fw = build_firmware(generated_dir(config, "float"), profiling=True)
+    return counts_at_cap(fw, [config.axes[a].max_iter for a in AXES], states, refs)
 
 
 def iteration_cost(states: np.ndarray, refs: np.ndarray, caps=(10, 20),
@@ -565,8 +629,8 @@ def flight_profile(p1: dict) -> dict:
             "p1_rotor_range": [m["rotor_min"], m["rotor_max"]]}
 
 
-def measure(out: Path = RESULTS / "target.json") -> dict:
-    """Everything `make target` reports (see the module docstring); writes `out`."""
+def measure_linear() -> dict:
+    """What `make target` reports of the linear controller (see the module docstring)."""
     ensure_toolchain()
     cfg = load_config()
     d = design(cfg)
@@ -593,7 +657,8 @@ def measure(out: Path = RESULTS / "target.json") -> dict:
 
     result.update(footprint(fw, stack_used))
     ins = _stats(p1["instructions"])
-    result["instructions_per_step"] = dict(ins, scenario="p1_path", steps=len(p1["instructions"]))
+    result["instructions_per_step"] = dict(ins, scenario="p1_path", steps=len(p1["instructions"]),
+                                          samples=[int(v) for v in p1["instructions"]])
     result["time_per_step_us"] = {k: ins[k] / CPU_HZ * 1e6 for k in ("median", "p99", "max")}
     result["time_assumption"] = "one cycle per instruction at 168 MHz (a lower bound on the M4)"
     result["axes"] = {a: {"instructions": _stats(axes["axis_instructions"][:, i]),
@@ -630,25 +695,220 @@ def measure(out: Path = RESULTS / "target.json") -> dict:
             counts = lockstep(pil, host, d, "p1_path")["instructions"]
         study[opt] = dict(_stats(counts), flash_bytes=footprint(variant, 0)["flash_bytes"])
     result["optimization_study"] = study
-
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"linear": result}, indent=1) + "\n")
     return result
+
+
+# ---- the NMPC on the target ----
+
+NMPC_N = 20                         # the target's horizon (issue 5: fits 128 kB RAM at N = 20)
+NMPC_FOOTPRINT_N = (20, 50)         # horizons reported, with the largest that fits and the next
+NMPC_SCENARIOS = ("n1_x", "n1_path")
+NMPC_CAPS = (10, 20)                # ADMM caps of the two variants the per-iteration cost comes from
+
+
+def nmpc_source(config, N: int) -> Path:
+    """The rti float NMPC of `config` at horizon N, generated into
+    build/target/nmpc/<config hash>_N<N> (the folder is regenerated on every call)."""
+    folder = BUILD_ROOT / "nmpc" / f"{config.hash}_N{N}"
+    generate_nmpc(config, folder, solver="rti", real="float", N=N)
+    return folder
+
+
+def nmpc_links(config, N: int) -> bool:
+    """Whether the NMPC image at horizon N links: its .data, .bss and the reserved stack within
+    the 128 kB SRAM, its code within the flash."""
+    try:
+        build_firmware(nmpc_source(config, N))
+    except LinkOverflow:
+        return False
+    return True
+
+
+def largest_linking_n(config, links: int) -> int:
+    """The largest horizon whose NMPC image links, by bisection from a horizon that does (`links`):
+    doubled until one does not, then halved. RAM grows with N, so linking is monotone in N."""
+    if not nmpc_links(config, links):
+        raise ValueError(f"the NMPC image at N = {links} does not link: no start for the bisection")
+    lo, hi = links, 2 * links
+    while nmpc_links(config, hi):
+        lo, hi = hi, 2 * hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if nmpc_links(config, mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def nmpc_footprint(config, N: int) -> dict:
+    """Footprint of the NMPC at horizon N (footprint()'s numbers), the stack high-water mark
+    measured over n1_x in closed loop and stack_probe; or, when the image does not link, the
+    linker's overflow per region."""
+    try:
+        fw = build_firmware(nmpc_source(config, N))
+    except LinkOverflow as e:
+        return {"N": N, "links": False, "overflow_bytes": e.overflow}
+    with PILController(fw) as pil:
+        run_scenario(load_scenario(ROOT / "scenarios" / "n1_x.toml"), pil, config.plant, config.Ts)
+        used, _ = stack_probe(pil)
+    fp = footprint(fw, used)
+    keys = ("flash_bytes", "ram_bytes", "data_bss_bytes", "stack_bytes", "stack_reserved_bytes")
+    return dict({"N": N, "links": True}, **{k: fp[k] for k in keys}, image_ram_bytes=fp["image"]["ram_bytes"])
+
+
+def nmpc_capped_config(cap: int, rho_updates: int | None = 0):
+    """The default config with ADMM tolerances no QP reaches, so that every rti step runs exactly
+    `cap` ADMM iterations; rho updates (refactorizations) off unless told otherwise (None: the
+    default's)."""
+    nmpc = {"qp_tol": 1e-30, "qp_tol_rel": 0.0, "qp_max_iter": cap}
+    if rho_updates is not None:
+        nmpc["qp_rho_updates"] = rho_updates
+    return load_config(overrides={"nmpc": nmpc})
+
+
+def nmpc_capped_counts(config, N: int, states: np.ndarray, refs: np.ndarray) -> np.ndarray:
+    """Instructions per step (K,) of a capped NMPC variant at horizon N over the given states."""
+    fw = build_firmware(nmpc_source(config, N))
+    return counts_at_cap(fw, [config.nmpc.qp_max_iter] * 4, states, refs)[0]
+
+
+def nmpc_iteration_cost(N: int, states: np.ndarray, refs: np.ndarray) -> dict:
+    """Instructions per ADMM iteration at horizon N, from two capped variants (NMPC_CAPS, no rho
+    update) stepped over the same states: per state the difference over the difference in
+    iterations, the largest over the states; `fixed`, the largest rest of a step (linearization,
+    KKT residual, one factorization, warm start). Then the largest cap within BUDGET by that bound
+    (measured), the share of solved steps when n1_x is flown in closed loop with that cap (and the
+    default tolerances), and every step at the default cap with the default rho updates
+    (measured)."""
+    lo, hi = NMPC_CAPS
+    c_lo = nmpc_capped_counts(nmpc_capped_config(lo), N, states, refs)
+    c_hi = nmpc_capped_counts(nmpc_capped_config(hi), N, states, refs)
+    slope = (c_hi - c_lo) / (hi - lo)
+    per_iteration, fixed = float(slope.max()), float((c_lo - lo * slope).max())
+    cap = int((BUDGET - fixed) // per_iteration)
+    default = load_config().nmpc
+    at_default = nmpc_capped_counts(nmpc_capped_config(default.qp_max_iter, None), N, states, refs)
+    flown = load_config(overrides={"nmpc": {"qp_max_iter": cap}})
+    with PILController(build_firmware(nmpc_source(flown, N))) as pil:
+        run = run_scenario(load_scenario(ROOT / "scenarios" / "n1_x.toml"), pil, flown.plant, flown.Ts)
+    return {"N": N, "caps": list(NMPC_CAPS), "per_iteration": per_iteration, "fixed": fixed,
+            "default_cap": default.qp_max_iter, "default_rho_updates": default.qp_rho_updates,
+            "every_step_at_default_cap_max": float(at_default.max()),
+            "budget": BUDGET, "cap_within_budget": cap,
+            "every_step_at_that_cap_max": float(nmpc_capped_counts(nmpc_capped_config(cap), N, states, refs).max()),
+            "n1_x_steps_solved_at_that_cap": float((run.status[:, 0] == 0).mean())}
+
+
+def nmpc_lockstep(config, d, N: int, scenarios) -> dict:
+    """The NMPC at horizon N on the target in lockstep with the host float rti build
+    (firmware_sim.nmpc_sil.NmpcC, gcc -O2 -ffp-contract=off) on each scenario: {scenario: lockstep
+    run}, with the stack (used, size) after the runs and stack_probe under "stack", the image
+    under "firmware"."""
+    host = NmpcC(config, "rti", "float", N)
+    fw = build_firmware(host.folder)
+    runs = {}
+    with PILController(fw, count_instructions=True) as pil:
+        for name in scenarios:
+            runs[name] = lockstep(pil, host, d, name)
+        runs["stack"] = stack_probe(pil)
+    runs["firmware"] = fw
+    return runs
+
+
+def _nmpc_costs(runs: dict, scenarios) -> dict:
+    """Instructions and ADMM iterations per step, and parity, per scenario and over all of them."""
+    every = np.concatenate([runs[n]["instructions"] for n in scenarios])
+    per = {}
+    for name in scenarios:
+        run = runs[name]
+        per[name] = {"instructions_per_step": _stats(run["instructions"]),
+                     "iterations": _stats(run["iterations_pil"][:, 0]),
+                     "steps_over_budget": int((run["instructions"] > BUDGET).sum()),
+                     "parity_vs_host_float": dict(parity(run),
+                                                  bit_identical=bool((run["u_pil"] == run["u_host"]).all()))}
+    return {"instructions_per_step": dict(_stats(every), scenarios=list(scenarios), steps=len(every)),
+            "steps_over_budget": int((every > BUDGET).sum()), "scenarios": per}
+
+
+def measure_nmpc() -> dict:
+    """What `make target` reports of the rti NMPC (float): at NMPC_N, footprint and, in lockstep
+    with the host float build on NMPC_SCENARIOS, instructions per step and parity; the cost per
+    ADMM iteration and the cap within BUDGET; the footprint per horizon (NMPC_FOOTPRINT_N, the
+    largest N whose image links and the next one); the instructions per step at N = 50 and at
+    that largest N on n1_x."""
+    ensure_toolchain()
+    cfg = load_config()
+    d = design(cfg)
+    runs = nmpc_lockstep(cfg, d, NMPC_N, NMPC_SCENARIOS)
+    fw = runs["firmware"]
+    result = {"machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
+                         f"{_version([QEMU, '--version'])}",
+              "compiler": _version([CC, "--version"]), "cflags": list(fw.cflags),
+              "real_cflags": real_cflags("float"), "ldflags": list(LDFLAGS), "cpu_hz": CPU_HZ,
+              "solver": "rti", "real": "float", "N": NMPC_N}
+    result.update(footprint(fw, runs["stack"][0]))
+    result.update(_nmpc_costs(runs, NMPC_SCENARIOS))
+    result["time_per_step_us"] = {k: result["instructions_per_step"][k] / CPU_HZ * 1e6
+                                  for k in ("median", "p99", "max")}
+    result["time_assumption"] = "one cycle per instruction at 168 MHz (a lower bound on the M4)"
+    result["budget"] = BUDGET
+    n1_x = runs["n1_x"]
+    result["iteration_cost"] = nmpc_iteration_cost(NMPC_N, n1_x["x"], n1_x["ref"])
+
+    largest = largest_linking_n(cfg, NMPC_N)
+    horizons = sorted(set(NMPC_FOOTPRINT_N) | {largest, largest + 1})
+    result["footprint_per_N"] = [nmpc_footprint(cfg, N) for N in horizons]
+    result["largest_N_fitting_ram"] = largest
+    result["horizons"] = {}
+    for N in sorted({50, largest}):
+        if nmpc_links(cfg, N):
+            other = nmpc_lockstep(cfg, d, N, ("n1_x",))
+            result["horizons"][str(N)] = _nmpc_costs(other, ("n1_x",))
+    return result
+
+
+MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc}
+
+
+def measure(out: Path = RESULTS / "target.json", parts=tuple(MEASUREMENTS)) -> dict:
+    """Everything `make target` reports (see the module docstring), {"linear": ..., "nmpc": ...};
+    writes `out`, where the parts not measured this time keep their previous values."""
+    results = json.loads(out.read_text()) if out.exists() else {}
+    for part in parts:
+        results[part] = MEASUREMENTS[part]()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+    return results
 
 
 def _version(cmd) -> str:
     return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.splitlines()[0]
 
 
-def print_report(r: dict) -> None:
-    """The numbers of measure() as a short table."""
-    ins, it = r["instructions_per_step"], r["iterations"]
-    print(f"target: {r['machine']}\ncflags: {' '.join(r['cflags'])}")
-    print(f"controller: flash {r['flash_bytes']} B, RAM {r['ram_bytes']} B (.data+.bss "
-          f"{r['data_bss_bytes']} B + stack high-water {r['stack_bytes']} B of {r['stack_reserved_bytes']} B reserved); "
-          f"{r['ram_bytes_if_workspaces_stayed_in_ram']} B if the read-only workspace arrays stayed in RAM")
+def print_report(results: dict) -> None:
+    """The numbers of measure() as short tables."""
+    if "linear" in results:
+        print_linear_report(results["linear"])
+    if "nmpc" in results:
+        print_nmpc_report(results["nmpc"])
+
+
+def _print_footprint(label: str, r: dict) -> None:
+    """The controller's flash and RAM from footprint()'s numbers in r, then per component."""
+    stayed = r.get("ram_bytes_if_workspaces_stayed_in_ram")
+    print(f"{label}: flash {r['flash_bytes']} B, RAM {r['ram_bytes']} B (.data+.bss "
+          f"{r['data_bss_bytes']} B + stack high-water {r['stack_bytes']} B of {r['stack_reserved_bytes']} B reserved)"
+          + (f"; {stayed} B if the read-only workspace arrays stayed in RAM" if stayed is not None else ""))
     for comp, v in sorted(r["linked"].items()):
         print(f"  {comp:<14} flash {v['flash']:>7} B  RAM {v['ram']:>6} B")
+
+
+def print_linear_report(r: dict) -> None:
+    """The numbers of measure_linear() as a short table."""
+    ins, it = r["instructions_per_step"], r["iterations"]
+    print(f"target: {r['machine']}\ncflags: {' '.join(r['cflags'])}")
+    _print_footprint("controller", r)
     print(f"instructions per step on {ins['scenario']} ({ins['steps']} steps): median {ins['median']:.0f}, "
           f"p99 {ins['p99']:.0f}, max {ins['max']:.0f}; at 168 MHz and 1 cycle/instruction: median "
           f"{r['time_per_step_us']['median']:.0f} us, max {r['time_per_step_us']['max']:.0f} us")
@@ -675,6 +935,38 @@ def print_report(r: dict) -> None:
         print(f"  {opt}: instructions per step median {v['median']:.0f} max {v['max']:.0f}, flash {v['flash_bytes']} B")
 
 
+def print_nmpc_report(r: dict) -> None:
+    """The numbers of measure_nmpc() as a short table."""
+    ins, c = r["instructions_per_step"], r["iteration_cost"]
+    _print_footprint(f"NMPC {r['solver']} {r['real']}, N = {r['N']}", r)
+    print(f"instructions per step on {', '.join(ins['scenarios'])} ({ins['steps']} steps): median {ins['median']:.0f}, "
+          f"p99 {ins['p99']:.0f}, max {ins['max']:.0f}; {r['steps_over_budget']} steps over the budget of "
+          f"{r['budget']:.0f}")
+    for name, v in r["scenarios"].items():
+        p = v["parity_vs_host_float"]
+        print(f"  {name:<8} instructions median {v['instructions_per_step']['median']:.0f} max "
+              f"{v['instructions_per_step']['max']:.0f}, ADMM iterations median {v['iterations']['median']:.0f} max "
+              f"{v['iterations']['max']:.0f}; PIL vs host float: max |du| {p['max_abs_du']:.2e}"
+              f"{' (bit-identical)' if p['bit_identical'] else ''}, steps with other status "
+              f"{p['steps_with_other_status']}, other iterations {p['steps_with_other_iterations']}")
+    print(f"per ADMM iteration {c['per_iteration']:.0f}, fixed {c['fixed']:.0f}; every step at the default cap "
+          f"{c['default_cap']}: {c['every_step_at_default_cap_max']:.0f}; cap within the budget "
+          f"{c['cap_within_budget']} (measured {c['every_step_at_that_cap_max']:.0f}; n1_x flown with it: "
+          f"{c['n1_x_steps_solved_at_that_cap']:.0%} of the steps solved)")
+    print(f"footprint per N (largest N that fits the RAM: {r['largest_N_fitting_ram']}):")
+    for f in r["footprint_per_N"]:
+        if f["links"]:
+            print(f"  N = {f['N']:>3}: flash {f['flash_bytes']:>6} B, RAM {f['ram_bytes']:>6} B (.data+.bss "
+                  f"{f['data_bss_bytes']} B + stack {f['stack_bytes']} B), image RAM {f['image_ram_bytes']} B")
+        else:
+            print(f"  N = {f['N']:>3}: does not link, overflow {f['overflow_bytes']}")
+    for N, h in r["horizons"].items():
+        v = h["instructions_per_step"]
+        print(f"  N = {N:>3} on n1_x: instructions per step median {v['median']:.0f}, max {v['max']:.0f}")
+
+
 if __name__ == "__main__":
-    print_report(measure())
+    import sys
+
+    print_report(measure(parts=tuple(sys.argv[1:]) or tuple(MEASUREMENTS)))
     print(f"wrote {RESULTS / 'target.json'}")

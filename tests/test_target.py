@@ -1,11 +1,15 @@
 """The Cortex-M4F target: build hygiene and footprint (static, from the objects and the image), and
 the firmware on qemu-system-arm: stack high-water mark, instruction counting, parity with the host
-float build and SPEC §5 in the loop.
+float build and SPEC §5 in the loop. The hygiene and memory map tests run on both images: the
+linear controller and the rti NMPC at N = 20 (float); the NMPC also in lockstep with its host
+float build.
 
 The cross toolchain and QEMU are installed from Debian when missing (firmware_sim.pil
 .ensure_toolchain, the same step as `make target`), so nothing here is skipped.
-Budgets: the controller's RAM (.data + .bss + measured stack) within 64 kB; the stack high-water
-mark of a control step within STACK_BUDGET (the linker script reserves twice that).
+Budgets: the linear controller's RAM (.data + .bss + measured stack) within 64 kB, the NMPC's
+within the 128 kB SRAM; the stack high-water mark of a control step within STACK_BUDGET (the
+linker script reserves twice that for the linear controller; the NMPC needs more, still inside
+the reservation).
 """
 import os
 import re
@@ -17,17 +21,25 @@ import pytest
 from codegen.model import IDX
 from firmware_sim import pil
 from firmware_sim.c_controller import CController, generated_dir
+from codegen.emit_nmpc import real_cflags
 from firmware_sim.metrics import compute_metrics
+from firmware_sim.nmpc_sil import NmpcC
 from firmware_sim.runner import run_scenario
 from firmware_sim.scenario import MPC_PATH_CORNERS, load_scenario
 from conftest import SCENARIOS
 
-RAM_BUDGET = 64 * 1024          # bytes, the whole linear controller
-STACK_BUDGET = 1024             # bytes, high-water mark of main + quad_mpc_step
+# bytes per image: the whole controller's RAM, and the high-water mark of main + one step
+RAM_BUDGET = {"linear": 64 * 1024, "nmpc": pil.RAM[1]}
+STACK_BUDGET = {"linear": 1024, "nmpc": 1536}
 ANGLE_BOUND = 0.035 + 1e-4      # rad, as tests/test_scenarios.py
-# What the controller's objects may take from outside themselves: the float libm call of the
-# glue (yaw modulo 2 pi) and the compiler's block helpers.
-ALLOWED_EXTERNALS = {"fmodf", "memset", "memcpy"}
+# What the controller's objects may take from outside themselves: float libm calls (linear: yaw
+# modulo 2 pi; NMPC: the model's trigonometry, the Cholesky's square root, the yaw wrap) and the
+# compiler's block helpers.
+ALLOWED_EXTERNALS = {"linear": {"fmodf", "memset", "memcpy"},
+                     "nmpc": {"sinf", "cosf", "sqrtf", "ceilf", "memset", "memcpy", "memmove"}}
+# Largest |du| of the NMPC on the target against the host float build, same states in: measured
+# 3.6e-7 on n1_x and n1_path (make target), i.e. a few float ulps.
+NMPC_PARITY = 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +55,33 @@ def gen_dir(default_design):
 @pytest.fixture(scope="module")
 def firmware(toolchain, gen_dir):
     return pil.build_firmware(gen_dir)
+
+
+@pytest.fixture(scope="module")
+def nmpc_host(default_design):
+    """The host float rti build at N = 20 (gcc -O2 -ffp-contract=off), generated into build/."""
+    return NmpcC(default_design.config, "rti", "float", pil.NMPC_N)
+
+
+@pytest.fixture(scope="module")
+def nmpc_firmware(toolchain, nmpc_host):
+    """The target image of the very sources the host build was made from."""
+    return pil.build_firmware(nmpc_host.folder)
+
+
+@pytest.fixture(params=("linear", "nmpc"))
+def image(request):
+    """Each target image in turn: the linear controller, the rti NMPC at N = 20."""
+    return request.getfixturevalue("firmware" if request.param == "linear" else "nmpc_firmware")
+
+
+@pytest.fixture(scope="module")
+def nmpc_lockstep(nmpc_firmware, nmpc_host, default_design):
+    """n1_x flown by the host float rti build, the PIL fed the same states; then stack_probe."""
+    with pil.PILController(nmpc_firmware) as target:
+        run = pil.lockstep(target, nmpc_host, default_design, "n1_x")
+        stack = pil.stack_probe(target)
+    return run, stack
 
 
 @pytest.fixture(scope="module")
@@ -74,43 +113,45 @@ def _tool(*cmd) -> str:
     return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
 
 
-def test_build_is_warning_free(firmware):
+def test_build_is_warning_free(image):
     """Everything compiles without a diagnostic, -Wdouble-promotion included (our own C with
-    -Werror): no float silently computed in double."""
-    assert "-Wdouble-promotion" in firmware.cflags
-    assert firmware.warnings == ""
+    -Werror): no float silently computed in double. The NMPC's own flags are among them."""
+    assert "-Wdouble-promotion" in image.cflags
+    assert set(real_cflags("float")) <= set(image.cflags)
+    assert image.warnings == ""
 
 
-def test_controller_objects_reference_no_heap_stdio_or_soft_double(firmware):
-    """The generated library (OSQP, workspaces, glue) references no malloc/free/printf, no
-    soft-double routine and nothing outside itself but ALLOWED_EXTERNALS."""
-    undefined = set(_tool(pil.NM, "-u", str(firmware.library)).split()) - {"U"}
+def test_controller_objects_reference_no_heap_stdio_or_soft_double(image):
+    """The generated library (linear: OSQP, workspaces, glue; NMPC: glue, CasADi model)
+    references no malloc/free/printf, no soft-double routine and nothing outside itself but
+    ALLOWED_EXTERNALS."""
+    undefined = set(_tool(pil.NM, "-u", str(image.library)).split()) - {"U"}
     undefined = {s for s in undefined if not s.endswith(":")}
-    defined = {line.split()[-1] for line in _tool(pil.NM, "--defined-only", str(firmware.library)).splitlines()
+    defined = {line.split()[-1] for line in _tool(pil.NM, "--defined-only", str(image.library)).splitlines()
                if len(line.split()) == 3}
     external = undefined - defined
     assert not {"malloc", "calloc", "realloc", "free", "printf", "puts", "sprintf"} & external
     assert not [s for s in external if s.startswith("__aeabi_d")]
-    assert external <= ALLOWED_EXTERNALS, external
+    assert external <= ALLOWED_EXTERNALS[image.controller], external
 
 
-def test_controller_objects_make_no_system_calls(firmware):
+def test_controller_objects_make_no_system_calls(image):
     """No semihosting (bkpt) or supervisor call (svc) in the controller's code: only the firmware
     main talks to the host."""
-    code = _tool(pil.OBJDUMP, "-d", str(firmware.library))
+    code = _tool(pil.OBJDUMP, "-d", str(image.library))
     assert not re.search(r"\t(bkpt|svc)\b", code)
 
 
-def test_image_links_no_soft_double_and_no_heap(firmware):
-    symbols = {line.split()[-1] for line in _tool(pil.NM, str(firmware.elf)).splitlines()}
+def test_image_links_no_soft_double_and_no_heap(image):
+    symbols = {line.split()[-1] for line in _tool(pil.NM, str(image.elf)).splitlines()}
     assert not [s for s in symbols if s.startswith("__aeabi_d")]
     assert not {"malloc", "free", "_sbrk", "printf"} & symbols
 
 
-def test_image_fits_the_memory_map(firmware):
+def test_image_fits_the_memory_map(image):
     """Vector table at the start of flash, every section inside flash or main SRAM (the CCM is not
     used), and the controller's static RAM leaves room for its stack within RAM_BUDGET."""
-    sections = pil.section_extents(firmware.elf)
+    sections = pil.section_extents(image.elf)
     assert sections[".isr_vector"][0] == pil.FLASH[0]
     for name, (address, size) in sections.items():
         region = pil.FLASH if address < pil.RAM[0] else pil.RAM
@@ -118,9 +159,11 @@ def test_image_fits_the_memory_map(firmware):
     # .data is stored in flash too, right after the other flash sections
     flash_end = max(a + n for a, n in sections.values() if a < pil.RAM[0]) + sections[".data"][1]
     assert flash_end <= pil.FLASH[0] + pil.FLASH[1]
-    fp = pil.footprint(firmware, STACK_BUDGET)
-    assert fp["ram_bytes"] <= RAM_BUDGET
-    assert set(fp["objects"]) == {"osqp", "glue", "workspace_x", "workspace_y", "workspace_z", "workspace_yaw"}
+    fp = pil.footprint(image, STACK_BUDGET[image.controller])
+    assert fp["ram_bytes"] <= RAM_BUDGET[image.controller]
+    components = {"linear": {"osqp", "glue", "workspace_x", "workspace_y", "workspace_z", "workspace_yaw"},
+                  "nmpc": {"glue", "model"}}
+    assert set(fp["objects"]) == components[image.controller]
 
 
 def test_workspace_arrays_placed_in_flash_are_read_only(gen_dir):
@@ -132,8 +175,34 @@ def test_workspace_arrays_placed_in_flash_are_read_only(gen_dir):
 
 def test_stack_high_water_mark_within_budget(lockstep_runs, firmware):
     _, (used, size) = lockstep_runs
-    assert 0 < used <= STACK_BUDGET <= size // 2
-    assert pil.footprint(firmware, used)["ram_bytes"] <= RAM_BUDGET
+    assert 0 < used <= STACK_BUDGET["linear"] <= size // 2
+    assert pil.footprint(firmware, used)["ram_bytes"] <= RAM_BUDGET["linear"]
+
+
+def test_nmpc_stack_high_water_mark_within_budget(nmpc_lockstep, nmpc_firmware):
+    _, (used, size) = nmpc_lockstep
+    assert 0 < used <= STACK_BUDGET["nmpc"] <= size
+    assert pil.footprint(nmpc_firmware, used)["ram_bytes"] <= RAM_BUDGET["nmpc"]
+
+
+def test_nmpc_pil_matches_the_host_float_build(nmpc_lockstep):
+    """Same states in, on n1_x the NMPC on the target agrees with the host float rti build to
+    NMPC_PARITY in every rotor command, with the same status and ADMM iterations at every step
+    (the target's libm is newlib's, not glibc's: not bit-identical)."""
+    run, _ = nmpc_lockstep
+    assert len(run["u_pil"]) == 50
+    assert np.abs(run["u_pil"] - run["u_host"]).max() <= NMPC_PARITY
+    assert (run["status_pil"] == run["status_host"]).all()
+    assert (run["iterations_pil"] == run["iterations_host"]).all()
+
+
+def test_nmpc_too_long_a_horizon_is_a_ram_overflow(toolchain, default_design):
+    """An NMPC whose static memory cannot fit the 128 kB SRAM (N = 200: about 1.5 kB per stage)
+    fails to link with LinkOverflow, the overflow in bytes per region (what `make target` reports
+    for the largest N + 1)."""
+    with pytest.raises(pil.LinkOverflow) as failed:
+        pil.build_firmware(pil.nmpc_source(default_design.config, 200))
+    assert set(failed.value.overflow) == {"RAM"} and failed.value.overflow["RAM"] > 100 * 1024
 
 
 @pytest.mark.parametrize("name", ("p1_path", "d1_path"))

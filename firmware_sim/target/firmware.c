@@ -1,26 +1,93 @@
 /*
- * firmware.c - processor-in-the-loop main of the generated linear controller on a Cortex-M4F.
+ * firmware.c - processor-in-the-loop main of a generated controller on a Cortex-M4F: the linear
+ * MPC (quad_mpc.h), or with -DPIL_NMPC the NMPC (quad_nmpc.h).
  *
  * The host (firmware_sim/pil.py) runs this image on qemu-system-arm and talks to it through two
  * named pipes in QEMU's working directory, opened with ARM semihosting: PIPE_IN carries requests,
  * PIPE_OUT replies. Every message is a sequence of little-endian 32-bit words, the first one the
  * command:
  *
- *   CMD_INIT       ->  CMD_INIT                        quad_mpc_init()
- *   CMD_ESTIMATOR e -> CMD_ESTIMATOR                   quad_mpc_set_estimator(e)
+ *   CMD_INIT       ->  CMD_INIT                        quad_mpc_init() / quad_nmpc_init()
+ *   CMD_ESTIMATOR e -> CMD_ESTIMATOR                   quad_mpc_set_estimator(e) (NMPC: none, ignored)
  *   CMD_STEP x[12] ref[4] (float)
- *                  ->  CMD_STEP u[4] (float) status[4] iterations[4] (int) d_hat (float)
- *                      systick (SysTick ticks at the CPU clock spent in quad_mpc_step)
+ *                  ->  CMD_STEP u[4] (float) codes[4] counts[4] (int) value (float)
+ *                      systick (SysTick ticks at the CPU clock spent in the controller's step)
+ *                      linear: codes = status per axis, counts = iterations per axis, value = d_hat;
+ *                      NMPC: codes = {status, fallback, 0, 0}, counts = {iterations, 0, 0, 0},
+ *                      value = kkt
  *   CMD_STACK      ->  CMD_STACK used size (bytes: stack high-water mark since reset, budget)
  *   CMD_QUIT       ->  (none; the emulator exits with status 0)
  *
  * Semihosting lives here only; the controller's objects make no system call. pil_mark() is the
  * marker the instruction-counting QEMU plugin watches: it is called right before and after every
- * quad_mpc_step, and (built with -DQUAD_MPC_PROFILING) before and after every axis.
+ * controller step, and (linear, built with -DQUAD_MPC_PROFILING) before and after every axis.
  */
 #include <stdint.h>
 
+union word { float f; int32_t i; uint32_t u; };
+
+/* The controller: init, estimator switch, one step, and its info as the reply's words 5..13. */
+#ifdef PIL_NMPC
+#include "quad_nmpc.h"
+
+typedef quad_nmpc_info pil_info;
+
+static void controller_init(void)
+{
+    quad_nmpc_init();
+}
+
+static void controller_set_estimator(uint32_t enabled)
+{
+    (void)enabled;              /* the NMPC has no disturbance estimator */
+}
+
+static void controller_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], pil_info *info)
+{
+    quad_nmpc_step(x, ref, u, info);
+}
+
+static void encode_info(const pil_info *info, union word w[9])
+{
+    int i;
+    for (i = 0; i < 8; i++) {
+        w[i].i = 0;
+    }
+    w[0].i = info->status;
+    w[1].i = info->fallback;
+    w[4].i = info->iterations;
+    w[8].f = info->kkt;
+}
+#else
 #include "quad_mpc.h"
+
+typedef quad_mpc_info pil_info;
+
+static void controller_init(void)
+{
+    quad_mpc_init();
+}
+
+static void controller_set_estimator(uint32_t enabled)
+{
+    quad_mpc_set_estimator(enabled != 0);
+}
+
+static void controller_step(const quad_real x[12], const quad_real ref[4], quad_real u[4], pil_info *info)
+{
+    quad_mpc_step(x, ref, u, info);
+}
+
+static void encode_info(const pil_info *info, union word w[9])
+{
+    int i;
+    for (i = 0; i < 4; i++) {
+        w[i].i = info->status[i];
+        w[4 + i].i = info->iterations[i];
+    }
+    w[8].f = info->d_hat;
+}
+#endif
 
 enum { CMD_INIT = 1, CMD_ESTIMATOR = 2, CMD_STEP = 3, CMD_STACK = 4, CMD_QUIT = 5 };
 
@@ -118,10 +185,9 @@ static uint32_t stack_used(void)
 /* One control step: 16 words in (x, ref), 15 words out. */
 static void step(int32_t in, int32_t out)
 {
-    union word { float f; int32_t i; uint32_t u; };
     union word request[16], reply[15];
     quad_real x[12], ref[4], u[4];
-    quad_mpc_info info;
+    pil_info info;
     uint32_t t0, t1;
     int i;
 
@@ -134,17 +200,15 @@ static void step(int32_t in, int32_t out)
     }
     t0 = SYST_CVR;
     pil_mark();
-    quad_mpc_step(x, ref, u, &info);
+    controller_step(x, ref, u, &info);
     pil_mark();
     t1 = SYST_CVR;
 
     reply[0].u = CMD_STEP;
     for (i = 0; i < 4; i++) {
         reply[1 + i].f = u[i];
-        reply[5 + i].i = info.status[i];
-        reply[9 + i].i = info.iterations[i];
     }
-    reply[13].f = info.d_hat;
+    encode_info(&info, &reply[5]);
     reply[14].u = (t0 - t1) & SYST_MASK;
     write_all(out, reply, sizeof reply);
 }
@@ -169,12 +233,12 @@ int main(void)
         reply[0] = command;
         switch (command) {
         case CMD_INIT:
-            quad_mpc_init();
+            controller_init();
             write_all(out, reply, sizeof reply[0]);
             break;
         case CMD_ESTIMATOR:
             read_exact(in, &enabled, sizeof enabled);
-            quad_mpc_set_estimator(enabled != 0);
+            controller_set_estimator(enabled);
             write_all(out, reply, sizeof reply[0]);
             break;
         case CMD_STEP:
