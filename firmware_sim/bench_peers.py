@@ -552,7 +552,7 @@ def tinympc_part(d, lin_ctx: dict, lin_result: dict, env: dict) -> dict:
             f"reports solved: p95 {so['p95'] if so else float('nan'):.1e} <= {ACCURACY['p95']:g}, max "
             f"{so['max'] if so else float('nan'):.1e} <= {ACCURACY['max']:g}", "peer",
             so is not None and so["p95"] <= ACCURACY["p95"] and so["max"] <= ACCURACY["max"]))
-    print(f"\nfirst input, input units (p50 / p95 / max):")
+    print("\nfirst input, input units (p50 / p95 / max):")
     for a in TINY_AXES:
         e = out["axes"][a]
         for key, label in (("agreement_vs_exact_reduced", "tinympc vs exact reduced problem (its own)"),
