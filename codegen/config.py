@@ -41,6 +41,7 @@ class AxisConfig:
     name: str
     N: int               # number of inputs u_0..u_{N-1}
     max_iter: int        # ADMM iteration cap per control step
+    reference_rate: float  # m/s or rad/s the governed reference may move at; inf = no governor
     Q: tuple             # (n, n) state weight, row tuples
     R: float             # input weight
     state_min: tuple     # (n,) box on x_1..x_N, -inf for none
@@ -169,6 +170,7 @@ def _axis(name: str, tree: dict) -> AxisConfig:
     n = AXIS_STATES[name]
     N = _number(tree, "N", path, lo=1, hi=500, integer=True)
     max_iter = _number(tree, "max_iter", path, lo=1, hi=100000, integer=True)
+    reference_rate = _number(tree, "reference_rate", path, lo=0.0, lo_open=True)
     q = tree["Q"]
     if isinstance(q, list) and q and all(isinstance(r, list) for r in q):
         Q = np.array(q, dtype=float)
@@ -193,7 +195,7 @@ def _axis(name: str, tree: dict) -> AxisConfig:
     if not lo < 0.0 < hi:
         raise ConfigError(f"'{path}.input_lo/input_hi' = [{lo}, {hi}] must contain hover (0) "
                           "strictly inside")
-    return AxisConfig(name, N, max_iter, tuple(map(tuple, Q.tolist())), R, state_min, state_max, lo, hi)
+    return AxisConfig(name, N, max_iter, reference_rate, tuple(map(tuple, Q.tolist())), R, state_min, state_max, lo, hi)
 
 
 def _build(tree: dict) -> Config:

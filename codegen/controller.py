@@ -149,6 +149,7 @@ class ReferenceController:
         self.xhat = np.zeros(3)           # [vz, pz, d]
         self.xhat_valid = False           # initialized from the first good measurement
         self.us_last = {a: 0.0 for a in AXES}
+        self.ref_gov = {}                 # axis -> governed reference (reference_rate), once started
         self.last_theta = {}              # axis -> QP parameters [x0, xs, us] of its last solve
         self.last_v = {}                  # axis -> input applied from its last successful solve
         self.plan = {}                    # axis -> (z, y) of its last successful solve
@@ -190,6 +191,28 @@ class ReferenceController:
             status = st.SOLVER_ERROR
         return self.fall_back(a, xa, xs, us), status, int(res.info.iter)
 
+    def govern(self, a: str, r: float, y: float) -> float:
+        """Reference governor: the reference the axis tracks moves towards r by at most
+        reference_rate * Ts per step, starting from the measured output y. Off when the rate is inf.
+
+        Small moves of the target keep every QP close to the last one, so its shifted warm start
+        stays nearly optimal: with a rate the quad can follow, each solve takes an iteration or
+        two (see configs/flight.toml) instead of the 50-130 a large step costs ADMM.
+        """
+        rate = self.design.config.axes[a].reference_rate
+        if not math.isfinite(rate):
+            return r
+        step = rate * self.design.config.Ts
+        g = self.ref_gov.get(a, y)
+        if a == "yaw":          # re-anchor near the measurement, compare modulo 2π
+            g = y + float(wrap_angle(g - y))
+            dr = float(wrap_angle(r - g))
+        else:
+            dr = r - g
+        g = g + min(max(dr, -step), step)
+        self.ref_gov[a] = g
+        return g
+
     def fall_back(self, a: str, xa: np.ndarray, xs: np.ndarray, us: float) -> float:
         """The fallback input of a non-solved axis. Its plan ages one step; without a plan the
         unsolved iterate is no warm start, and the next solve begins from zero."""
@@ -221,6 +244,7 @@ class ReferenceController:
                 continue
             if a == "yaw":
                 r = xa[1] + float(wrap_angle(r - xa[1]))
+            r = self.govern(a, r, float(xa[int(np.argmax(ax.sub.C[0]))]))
             t0 = time.perf_counter_ns()
             v[i], status[i], iters[i] = self.solve_axis(a, xa, r)
             self.axis_us[i] = (time.perf_counter_ns() - t0) / 1e3

@@ -50,6 +50,12 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
+def ax_rate_step(d: Design, a: str) -> float:
+    """The governor's largest reference move per step; 0 (off in the C) when the rate is inf."""
+    rate = d.config.axes[a].reference_rate
+    return rate * d.config.Ts if math.isfinite(rate) else 0.0
+
+
 def _axis_context(d: Design, a: str, real: str) -> dict:
     ax = d.axes[a]
     qp = ax.qp
@@ -68,6 +74,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         K=_numbers(ax.K, real), Kv=_numbers(qp.Kv, real),
         Ml=[", ".join(_numbers(row, real)) for row in qp.Ml], cl=_numbers(qp.cl, real),
         Mu=[", ".join(_numbers(row, real)) for row in qp.Mu], cu=_numbers(qp.cu, real),
+        rate_step=c_number(ax_rate_step(d, a), real),
         nf=ax.Xf.Xf.H.shape[0], Hf=[", ".join(_numbers(row, real)) for row in ax.Xf.Xf.H],
         hf=_numbers(ax.Xf.Xf.h, real),
     )

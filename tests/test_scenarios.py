@@ -3,11 +3,20 @@
 Tolerances: settling within 8 s (SPEC); roll/pitch within 0.035 + 1e-4 rad (SPEC: solver tolerance
 may exceed the 2° bound by that much); rotor commands inside [0, 1.5] exactly (the C clips).
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from codegen.config import load_config
+from codegen.controller import ReferenceController
+from codegen.design import design
 from codegen.model import IDX
+from firmware_sim.metrics import compute_metrics
+from firmware_sim.runner import run_scenario
+from firmware_sim.scenario import load_scenario
 from firmware_sim.scenario import MPC_PATH_CORNERS
+from conftest import SCENARIOS
 
 CONTROLLERS = ("python", "c-float")
 ANGLE_BOUND = 0.035 + 1e-4
@@ -90,3 +99,27 @@ def test_offset_free_z_on_the_path(fly, controller):
     after = biased.t >= 8.0
     assert np.abs(e_biased - e_clean)[after].max() < 1e-3
     assert np.abs((noest.x[:, z] - noest.ref[:, r]) - e_clean)[after].min() > 1e-2
+
+
+FLIGHT = Path(__file__).resolve().parent.parent / "configs" / "flight.toml"
+
+
+@pytest.fixture(scope="module")
+def flight_design():
+    return design(load_config(FLIGHT))
+
+
+@pytest.mark.parametrize("name", R1 + T1 + ["p1_path", "d1_t1_z", "d1_t1_all"])
+def test_flight_profile_meets_spec(flight_design, name):
+    """configs/flight.toml (iteration caps that fit 50 Hz on the target, reference governor): SPEC
+    §5 still holds — every axis settled within 8 s on R1/T1, constraints hold, D1's z offset under
+    1 mm — and at least 95% of the steps solve on every axis (the governor keeps the QPs easy)."""
+    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    run = run_scenario(sc, ReferenceController(flight_design), flight_design.config.plant, flight_design.config.Ts)
+    m = compute_metrics(run)
+    assert constraints_hold(m)
+    assert (run.status == 0).all(axis=1).mean() >= 0.95
+    if name != "p1_path":
+        assert all(t is not None and t <= 8.0 for t in m["settling_time_s"].values())
+    if name.startswith("d1"):
+        assert m["final_error"]["z"] < 1e-3

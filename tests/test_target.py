@@ -281,9 +281,9 @@ def test_flight_profile_fits_the_budget(toolchain, default_design):
 
 
 def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain):
-    """The flight profile flown on the target: P1 with many x/y solves at their cap; the governed
-    fallback keeps roll/pitch within 0.035 + 1e-4 rad and the rotors inside [0, 1.5], and most axis
-    solves still succeed."""
+    """The flight profile flown on the target: P1 with its tight caps and its reference governor:
+    at least 95% of the steps solve on every axis, roll/pitch stay within 0.035 + 1e-4 rad, the
+    rotors inside [0, 1.5], and no step exceeds the instruction budget."""
     from codegen.config import load_config
     from codegen.design import design
 
@@ -292,8 +292,7 @@ def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain):
     with pil.PILController(pil.build_firmware(generated_dir(cfg, "float")), count_instructions=True) as ctl:
         run = run_scenario(load_scenario(SCENARIOS / "p1_path.toml"), ctl, d.config.plant, d.config.Ts)
     m = compute_metrics(run)
-    assert m["status_counts"]["max_iter"] > 0
+    assert (run.status == 0).all(axis=1).mean() >= 0.95
     assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= ANGLE_BOUND
     assert 0.0 <= m["rotor_min"] and m["rotor_max"] <= 1.5
-    assert (run.status == 0).mean() >= 0.9
     assert m["solve_time_c_us"]["max"] * pil.CPU_HZ / 1e6 <= pil.BUDGET
