@@ -89,3 +89,25 @@ def test_first_input_is_accurate(lockstep, name):
     assert len(errs) > 700
     assert np.percentile(errs, 95) <= 1e-3
     assert errs.max() <= 2e-2
+
+
+@pytest.mark.parametrize("name", ("t1_all", "r1_yaw_neg"))
+def test_governed_double_build_equals_python(name):
+    """configs/flight.toml switches on the reference governor and tight caps: the double build
+    still gives the Python controller's rotor commands to 1e-6, with identical statuses."""
+    from pathlib import Path
+
+    from codegen.config import load_config
+    from codegen.design import design
+
+    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight.toml"))
+    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    py, c = ReferenceController(d), CController(generated_dir(d.config, "double"))
+    c.reset()
+    plant = Plant(d.config.plant, d.config.Ts, rotor_bias=sc.rotor_bias)
+    x = sc.x0_vector()
+    for k in range(round(sc.duration_s / d.config.Ts)):
+        ref = sc.reference(k * d.config.Ts)
+        rp, rc = py.step(x, ref), c.step(x, ref)
+        assert np.abs(rp.u - rc.u).max() <= 1e-6 and list(rp.status) == list(rc.status)
+        x = plant.step(x, rp.u)
