@@ -49,3 +49,30 @@ def test_fallback_keeps_the_state_in_the_terminal_set(default_design):
         x = A @ x + B[:, 0] * v
         assert abs(x[1]) <= 0.035 + 1e-9
     assert x[3] > 1.0          # and it does move towards the target
+
+
+@pytest.mark.parametrize("kind", ["python", "c-double"])
+def test_reference_governor_moves_at_its_rate_and_respects_the_yaw_wrap(kind):
+    """With the flight profile's governor, a 2 m x step is tracked as a reference moving 0.5 m/s
+    (0.1 m per 0.2 s step), and a yaw reference across ±π stays a small turn even when the measured
+    yaw wraps from +π to -π between two steps (a sensor's wrap must not unwind the governor)."""
+    from pathlib import Path
+
+    from codegen.model import IDX
+
+    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight.toml"))
+    ctl = ReferenceController(d) if kind == "python" else CController(generated_dir(d.config, "double"))
+    ctl.reset()
+    x = np.zeros(12)
+    x[IDX["yaw"]] = np.radians(179.0)
+    r = ctl.step(x, np.array([2.0, 0.0, 0.0, np.radians(179.0)]))
+    if kind == "python":
+        assert ctl.ref_gov["x"] == pytest.approx(0.1) and np.degrees(ctl.ref_gov["yaw"]) == pytest.approx(179.0)
+    v = []
+    for yaw in (179.0, -179.5):          # the second measurement has wrapped
+        x[IDX["yaw"]] = np.radians(yaw)
+        r = ctl.step(x, np.array([0.0, 0.0, 0.0, np.radians(-178.0)]))
+        v.append((r.u[1] + r.u[3] - r.u[0] - r.u[2]) / 4)    # the yaw input from the rotor pattern
+        assert r.status[3] == 0
+    # a 3° turn in the positive direction, then 1.5° more: small inputs of one sign
+    assert all(abs(x_) < 0.05 for x_ in v) and np.sign(v[0]) == np.sign(v[1])
