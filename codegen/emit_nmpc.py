@@ -4,7 +4,8 @@ Layout of the output folder (one solver mode per folder):
     quad_nmpc.h              the public header (templates/nmpc/quad_nmpc.h.j2)
     quad_nmpc_prelude.h      math in the scalar type (float: maps libm to its float versions)
     quad_nmpc.c              the step: rti (templates/nmpc/quad_nmpc_rti.c.j2) or sqp (.._sqp.c.j2)
-    quad_nmpc_model.c/.h     rti: CasADi codegen of one RK4 stage and its Jacobians
+    quad_nmpc_model.c/.h     rti: CasADi codegen of one RK4 stage and its Jacobians (A as its varying
+                             nonzeros; the glue multiplies by A through code unrolled over its structure)
     quad_nmpc_nlp.c/.h       sqp: CasADi codegen of sqpmethod + qrqp on the whole NLP, and its KKT residual
     Makefile                 builds libquad_nmpc.a with a C compiler alone
     manifest.json            config hash, tool versions, sizes, SHA-256 and size of every file
@@ -28,7 +29,7 @@ import jinja2
 from . import status as st
 from .config import Config
 from .output import c_number, file_hashes, replace_atomically
-from .nmpc import (NmpcProblem, build_nlp, nmpc_problem, reference_bounds, rk4_jacobian,
+from .nmpc import (NX, NmpcProblem, build_nlp, nmpc_problem, reference_bounds, rk4_jacobian,
                    state_bounds)
 
 TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
@@ -69,6 +70,18 @@ def _casadi_generate(functions, name: str, folder: Path, real: str) -> None:
     cg.generate(str(folder) + os.sep)
 
 
+def a_pattern(structure, real: str) -> dict:
+    """The structure of A for the rti template: per column (a_cols) and per row (a_rows) its
+    structural nonzeros as {row, col, var (index into the varying nonzeros, or None), const (C
+    literal of a constant entry), one (a constant 1: no multiplication)}, and na, the number of
+    varying ones."""
+    entries = [dict(row=e.row, col=e.col, var=e.var, one=e.value == 1.0,
+                    const=None if e.value is None else c_number(e.value, real)) for e in structure]
+    return dict(a_cols=[[e for e in entries if e["col"] == j] for j in range(NX)],
+                a_rows=[[e for e in entries if e["row"] == i] for i in range(NX)],
+                na=sum(e.var is not None for e in structure))
+
+
 def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) -> dict:
     s = prob.settings
     num = lambda v: c_number(v, real)          # noqa: E731
@@ -94,6 +107,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
             rho_check=s.qp_rho_check, rho_updates=s.qp_rho_updates,
             alpha=num(s.qp_alpha), tol=num(s.qp_tol), tol_rel=num(s.qp_tol_rel),
             angle_rho_scale=num(ANGLE_RHO_SCALE), soft_weight=num(prob.soft_weight),
+            **a_pattern(rk4_jacobian(prob.plant, prob.h)[1], real),
         )
     return dict(
         common, iter_cap=s.sqp_max_iter, nw=prob.nw, ng=prob.ng, tol=num(s.sqp_tol),
@@ -129,7 +143,7 @@ def write_nmpc_tree(prob: NmpcProblem, solver: str, real: str, config_hash: str,
     out.mkdir(parents=True)
     if solver == "rti":
         model = "quad_nmpc_model"
-        _casadi_generate([rk4_jacobian(prob.plant, prob.h)], model, out, real)
+        _casadi_generate([rk4_jacobian(prob.plant, prob.h)[0]], model, out, real)
     else:
         model = "quad_nmpc_nlp"
         _casadi_generate(list(sqp_functions(prob)), model, out, real)

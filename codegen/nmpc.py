@@ -100,15 +100,48 @@ def rk4(plant: PlantConfig, h: float) -> ca.Function:
     return ca.Function("quad_nmpc_rk4", [x, u], [xn], ["x", "u"], ["x_next"])
 
 
-def rk4_jacobian(plant: PlantConfig, h: float) -> ca.Function:
-    """'quad_nmpc_rk4_jac'(x[12], u[4]) -> (x_next[12], A[12x12], B[12x4]), A, B dense column-major."""
+@dataclass(frozen=True)
+class AEntry:
+    """One structural nonzero A[row, col] of the RK4 state Jacobian: either varying, stored at a[var]
+    of the linearization's output, or a constant `value` (the identity of the angle, velocity and
+    position integrators, h on the position-velocity coupling) that is never computed or stored."""
+    row: int
+    col: int
+    var: int | None
+    value: float | None
+
+
+def rk4_jacobian(plant: PlantConfig, h: float) -> tuple[ca.Function, tuple[AEntry, ...]]:
+    """'quad_nmpc_rk4_jac'(x[12], u[4]) -> (x_next[12], a[na], B[12x4] dense column-major), and the
+    structure of A = d x_next / d x (its structural nonzeros in column-major order): a holds the
+    varying ones. The dynamics chain integrators (angles from rates, positions from velocities) and
+    yaw enters nothing, so A has 58 structural nonzeros of 144, 12 of them constant."""
     F = rk4(plant, h)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     xn = F(x, u)
-    A = ca.densify(ca.jacobian(xn, x))
+    A = ca.jacobian(xn, x)
     B = ca.densify(ca.jacobian(xn, u))
-    return ca.Function("quad_nmpc_rk4_jac", [x, u], [xn, A, B], ["x", "u"], ["x_next", "A", "B"])
+    rows, cols = A.sparsity().row(), A.sparsity().get_col()
+    entries, varying = [], []
+    for n in range(A.nnz()):
+        e = A.nz[n]
+        if e.is_constant():
+            entries.append(AEntry(int(rows[n]), int(cols[n]), None, float(ca.DM(e))))
+        else:
+            entries.append(AEntry(int(rows[n]), int(cols[n]), len(varying), None))
+            varying.append(e)
+    fun = ca.Function("quad_nmpc_rk4_jac", [x, u], [xn, ca.vertcat(*varying), B], ["x", "u"], ["x_next", "a", "B"])
+    return fun, tuple(entries)
+
+
+def dense_a(structure: tuple[AEntry, ...], a) -> np.ndarray:
+    """A (12, 12) from the varying nonzeros `a` of rk4_jacobian and its structure."""
+    a = np.asarray(a, dtype=float).ravel()
+    A = np.zeros((NX, NX))
+    for e in structure:
+        A[e.row, e.col] = e.value if e.var is None else a[e.var]
+    return A
 
 
 @dataclass(frozen=True, eq=False)

@@ -702,7 +702,7 @@ def measure_linear() -> dict:
 
 NMPC_N = 20                         # the target's horizon (issue 5: fits 128 kB RAM at N = 20)
 NMPC_FOOTPRINT_N = (20, 50)         # horizons reported, with the largest that fits and the next
-NMPC_SCENARIOS = ("n1_x", "n1_path")
+NMPC_SCENARIOS = ("n1_x", "n1_diag", "n1_path")   # N1: the worst case of the target is on n1_diag
 NMPC_CAPS = (10, 20)                # ADMM caps of the two variants the per-iteration cost comes from
 
 

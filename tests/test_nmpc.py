@@ -9,8 +9,8 @@ import pytest
 
 from codegen.config import load_config
 from codegen.emit_nmpc import generate_nmpc, real_cflags
-from codegen.nmpc import (IpoptController, layout, nlp_parameter, nmpc_problem, plan_inputs, rk4,
-                          rk4_jacobian, shift)
+from codegen.nmpc import (IpoptController, dense_a, layout, nlp_parameter, nmpc_problem, plan_inputs,
+                          rk4, rk4_jacobian, shift)
 
 DOUBLE_LIBM = {"sin", "cos", "tan", "sincos", "sqrt", "fabs", "floor", "ceil", "fmax", "fmin", "exp",
                "log", "pow", "copysign", "fmod", "atan2"}
@@ -24,10 +24,13 @@ def cfg():
 
 
 def test_rk4_jacobian_matches_central_differences(cfg):
-    F, J = rk4(cfg.plant, 0.2), rk4_jacobian(cfg.plant, 0.2)
+    """A rebuilt from its varying nonzeros and its constant ones (never computed) is the Jacobian."""
+    F, (J, structure) = rk4(cfg.plant, 0.2), rk4_jacobian(cfg.plant, 0.2)
     rng = np.random.default_rng(1)
     x, u = 0.3 * rng.normal(size=12), rng.uniform(0.2, 1.2, 4)
-    xn, A, B = (np.array(v) for v in J(x, u))
+    xn, a, B = (np.array(v) for v in J(x, u))
+    A = dense_a(structure, a)
+    assert len(structure) < 144 and any(e.var is None for e in structure)
     assert np.allclose(xn.ravel(), np.array(F(x, u)).ravel(), atol=1e-14)
     eps = 1e-6
     for i in range(12):

@@ -197,12 +197,12 @@ def test_nmpc_pil_matches_the_host_float_build(nmpc_lockstep):
 
 
 def test_nmpc_too_long_a_horizon_is_a_ram_overflow(toolchain, default_design):
-    """An NMPC whose static memory cannot fit the 128 kB SRAM (N = 200: about 1.5 kB per stage)
-    fails to link with LinkOverflow, the overflow in bytes per region (what `make target` reports
-    for the largest N + 1)."""
+    """An NMPC whose static memory cannot fit the 128 kB SRAM (N = 200: about 1.1 kB per stage,
+    A_k stored as its varying nonzeros) fails to link with LinkOverflow, the overflow in bytes per
+    region (what `make target` reports for the largest N + 1)."""
     with pytest.raises(pil.LinkOverflow) as failed:
         pil.build_firmware(pil.nmpc_source(default_design.config, 200))
-    assert set(failed.value.overflow) == {"RAM"} and failed.value.overflow["RAM"] > 100 * 1024
+    assert set(failed.value.overflow) == {"RAM"} and failed.value.overflow["RAM"] > 64 * 1024
 
 
 @pytest.mark.parametrize("name", ("p1_path", "d1_path"))
