@@ -97,7 +97,7 @@ def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us:
     is only clamped to +-fallback_max_error.
     """
     e = xa - xs
-    k = int(np.argmax(ax.sub.C[0]))
+    k = ax.sub.output
     lim = design.config.limits.fallback_max_error
     H, h = ax.Xf.Xf.H, ax.Xf.Xf.h
     others = e.copy()
@@ -193,16 +193,16 @@ class ReferenceController:
 
     def govern(self, a: str, r: float, y: float) -> float:
         """Reference governor: the reference the axis tracks moves towards r by at most
-        reference_rate * Ts per step, starting from the measured output y. Off when the rate is inf.
+        reference_step (reference_rate * Ts) per step, starting from the measured output y. Off
+        when the rate is inf (step 0).
 
         Small moves of the target keep every QP close to the last one, so its shifted warm start
         stays nearly optimal: with a rate the quad can follow, each solve takes an iteration or
         two (see configs/flight.toml) instead of the 50-130 a large step costs ADMM.
         """
-        rate = self.design.config.axes[a].reference_rate
-        if not math.isfinite(rate):
+        step = self.design.axes[a].reference_step
+        if step <= 0.0:
             return r
-        step = rate * self.design.config.Ts
         g = self.ref_gov.get(a, y)
         if a == "yaw":          # re-anchor near the measurement, compare modulo 2π
             g = y + float(wrap_angle(g - y))
@@ -244,7 +244,7 @@ class ReferenceController:
                 continue
             if a == "yaw":
                 r = xa[1] + float(wrap_angle(r - xa[1]))
-            r = self.govern(a, r, float(xa[int(np.argmax(ax.sub.C[0]))]))
+            r = self.govern(a, r, float(xa[ax.sub.output]))
             t0 = time.perf_counter_ns()
             v[i], status[i], iters[i] = self.solve_axis(a, xa, r)
             self.axis_us[i] = (time.perf_counter_ns() - t0) / 1e3

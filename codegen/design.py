@@ -6,6 +6,7 @@ config.round_digits significant digits here, once, so Python and C read the same
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ class AxisDesign:
     sub: Subsystem
     N: int
     max_iter: int              # ADMM iteration cap per control step
+    reference_step: float      # governor: largest move of the reference per step (m, rad); 0 = off
     Q: np.ndarray              # (n, n)
     R: float
     K: np.ndarray              # (1, n), LQR law v = K x
@@ -70,7 +72,8 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     margin = config.osqp.angle_margin
     qp = build_qp(sub.name, round_sig(sub.A, digits), round_sig(sub.B, digits), K, ac.N,
                   lo, hi, smin + margin, smax - margin, Xf.Xf, digits)
-    return AxisDesign(sub.name, sub, ac.N, ac.max_iter, Q, ac.R, K, P, lo, hi, smin, smax, tightening, Xf, tmap, qp)
+    step = ac.reference_rate * config.Ts if math.isfinite(ac.reference_rate) else 0.0
+    return AxisDesign(sub.name, sub, ac.N, ac.max_iter, step, Q, ac.R, K, P, lo, hi, smin, smax, tightening, Xf, tmap, qp)
 
 
 def design(config: Config) -> Design:

@@ -50,12 +50,6 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
-def ax_rate_step(d: Design, a: str) -> float:
-    """The governor's largest reference move per step; 0 (off in the C) when the rate is inf."""
-    rate = d.config.axes[a].reference_rate
-    return rate * d.config.Ts if math.isfinite(rate) else 0.0
-
-
 def _axis_context(d: Design, a: str, real: str) -> dict:
     ax = d.axes[a]
     qp = ax.qp
@@ -66,7 +60,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         name=a, max_iter=ax.max_iter, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
         n_input=qp.rows["input"][1] - qp.rows["input"][0], n_state=qp.rows["state"][1] - qp.rows["state"][0],
         per_stage=qp.state_rows_per_stage,
-        output=int(np.argmax(ax.sub.C[0])), index=list(ax.sub.index),
+        output=ax.sub.output, index=list(ax.sub.index),
         bound=_numbers(bounds, real), ref_bound=c_number(ref_bound, real),
         Mr=_numbers(ax.target.Mr, real), Md=_numbers(ax.target.Md, real),
         smin=_numbers(ax.state_min, real), smax=_numbers(ax.state_max, real),
@@ -74,7 +68,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         K=_numbers(ax.K, real), Kv=_numbers(qp.Kv, real),
         Ml=[", ".join(_numbers(row, real)) for row in qp.Ml], cl=_numbers(qp.cl, real),
         Mu=[", ".join(_numbers(row, real)) for row in qp.Mu], cu=_numbers(qp.cu, real),
-        rate_step=c_number(ax_rate_step(d, a), real),
+        rate_step=c_number(ax.reference_step, real),
         nf=ax.Xf.Xf.H.shape[0], Hf=[", ".join(_numbers(row, real)) for row in ax.Xf.Xf.H],
         hf=_numbers(ax.Xf.Xf.h, real),
     )

@@ -118,6 +118,7 @@ class Subsystem:
     A: np.ndarray          # (n, n) discrete
     B: np.ndarray          # (n, 1) discrete
     C: np.ndarray          # (1, n) output row
+    output: int            # index of the output state in the subsystem state
     Ac: np.ndarray         # (n, n) continuous
     Bc: np.ndarray         # (n, 1) continuous
 
@@ -142,7 +143,8 @@ def decompose(p: PlantConfig, Ts: float) -> dict:
         A, B = c2d(Aci, Bci, Ts)
         C = np.zeros((1, len(idx)))
         C[0, spec["states"].index(spec["output"])] = 1.0
-        out[name] = Subsystem(name, spec["states"], idx, T, A, B, C, Aci, Bci)
+        out[name] = Subsystem(name, spec["states"], idx, T, A, B, C, spec["states"].index(spec["output"]),
+                              Aci, Bci)
         covered += idx
     assert sorted(covered) == list(range(12))
     return out

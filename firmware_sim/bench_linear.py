@@ -28,17 +28,14 @@ from .c_controller import CController, build_library, generated_dir
 from .cbuild import ROOT
 from .callgrind import instructions_per_dump
 from .cli import pin_to_one_core
+from .metrics import compute_metrics, stats
 from .plant import Plant
+from .runner import run_scenario
 from .scenario import load_scenario
 
 RESULTS = ROOT / "results"
 CAP_STUDY = 200                 # iterations per axis of the forced-to-the-cap variant
 REPLAY_C = Path(__file__).resolve().parent / "c" / "replay.c"
-
-
-def stats(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def record(d, scenario: str) -> dict:
@@ -125,8 +122,6 @@ STUDY_SCENARIOS = ("p1_path", "r1_x_pos", "t1_all")
 def settings_study() -> list:
     """Each row: the Python controller with one OSQP/QP setting changed, flown in closed loop on
     STUDY_SCENARIOS; iterations per axis solve, solved fraction, worst tilt, accuracy."""
-    from .metrics import compute_metrics
-    from .runner import run_scenario
     rows = []
     for label, change in SWEEP:
         d = design(load_config(overrides={"osqp": change}))

@@ -27,21 +27,16 @@ from codegen.nmpc import IpoptController, nmpc_problem
 from .callgrind import instructions_per_dump
 from .cbuild import HOST_CFLAGS, ROOT
 from .cli import pin_to_one_core
-from .metrics import compute_metrics
+from .metrics import compute_metrics, stats
 from .nmpc_sil import MODEL_SOURCE, NmpcC
 from .runner import run_scenario
 from .scenario import load_scenario
 
 RESULTS = ROOT / "results"
-REPLAY_C = Path(__file__).resolve().parent / "c" / "nmpc_replay.c"
+REPLAY_C = Path(__file__).resolve().parent / "c" / "replay.c"     # built with -DREPLAY_NMPC
 SCENARIOS = ("n1_x", "n1_diag", "n1_path")
 HORIZONS = (20, 50)
 TARGET = {"N": 50, "rti_median_us": 1000.0, "rti_max_us": 3000.0, "speedup_vs_ipopt": 8.0}
-
-
-def stats(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def controllers(cfg: Config, N: int, work: Path) -> dict:
@@ -77,7 +72,7 @@ def callgrind_rti(folder: Path, x: np.ndarray, ref: np.ndarray, real: str) -> np
     try:
         exe = work / "nmpc_replay"
         sources = [folder / "quad_nmpc.c", folder / MODEL_SOURCE["rti"], REPLAY_C]
-        flags = [f for f in HOST_CFLAGS if f != "-fPIC"] + real_cflags(real)
+        flags = [f for f in HOST_CFLAGS if f != "-fPIC"] + real_cflags(real) + ["-DREPLAY_NMPC"]
         subprocess.run(["gcc", *flags, f"-I{folder}", *map(str, sources), "-lm", "-o", str(exe)], check=True)
         data = work / "seq.bin"
         dtype = np.float32 if real == "float" else np.float64

@@ -57,6 +57,7 @@ from .bench_linear import record
 from .c_controller import CController, generated_dir
 from .cbuild import ROOT
 from .cli import pin_to_one_core
+from .metrics import stats
 from .peers import peer_io
 from .scenario import load_scenario
 
@@ -95,13 +96,6 @@ PEER_TIMEOUT_S = 1800
 
 class PeerUnavailable(RuntimeError):
     """A peer could not be installed or run; the message says why."""
-
-
-def stats(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    if a.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def err_stats(e) -> dict:

@@ -49,8 +49,12 @@ def final_error(y: np.ndarray, ref: np.ndarray, angle: bool = False) -> float:
     return float(_error(y[-1], ref[-1], angle))
 
 
-def _stats(a: np.ndarray) -> dict:
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a))}
+def stats(a) -> dict:
+    """{median, p99, max} of a sample (NaN for an empty one)."""
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def _status_counts(codes: np.ndarray) -> dict:
@@ -83,12 +87,12 @@ def compute_metrics(run: Run) -> dict:
         "max_abs_pitch_rad": float(np.max(np.abs(run.x[:, IDX["pitch"]]))),
         "rotor_min": float(np.min(run.u)),
         "rotor_max": float(np.max(run.u)),
-        "solve_time_us": _stats(run.solve_time_us),
-        "solve_time_c_us": _stats(c_times) if c_times.size else None,
+        "solve_time_us": stats(run.solve_time_us),
+        "solve_time_c_us": stats(c_times) if c_times.size else None,
         "status_counts": _status_counts(run.status),
         "status_counts_per_axis": {axis: _status_counts(run.status[:, i])
                                    for i, axis in enumerate(AXES)},
-        "iterations": {axis: _stats(run.iterations[:, i]) for i, axis in enumerate(AXES)},
+        "iterations": {axis: stats(run.iterations[:, i]) for i, axis in enumerate(AXES)},
     }
 
 

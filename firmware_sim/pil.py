@@ -44,7 +44,7 @@ from codegen.emit_nmpc import generate_nmpc, real_cflags
 
 from .c_controller import CController, generated_dir
 from .cbuild import ROOT
-from .metrics import compute_metrics
+from .metrics import compute_metrics, stats
 from .nmpc_sil import NmpcC
 from .plant import Plant
 from .runner import run_scenario
@@ -521,11 +521,6 @@ def lockstep(pil: PILController, host, d, scenario: str) -> dict:
     return {k: np.array(v) for k, v in rows.items() if v[0] is not None}
 
 
-def _stats(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
-
 def parity(run: dict) -> dict:
     """How far the PIL run is from the host float build in one lockstep run."""
     du = np.abs(run["u_pil"] - run["u_host"])
@@ -656,13 +651,13 @@ def measure_linear() -> dict:
     ratio = ticked["systick"] * 1e9 / CPU_HZ / ticked["instructions"]
 
     result.update(footprint(fw, stack_used))
-    ins = _stats(p1["instructions"])
+    ins = stats(p1["instructions"])
     result["instructions_per_step"] = dict(ins, scenario="p1_path", steps=len(p1["instructions"]),
                                           samples=[int(v) for v in p1["instructions"]])
     result["time_per_step_us"] = {k: ins[k] / CPU_HZ * 1e6 for k in ("median", "p99", "max")}
     result["time_assumption"] = "one cycle per instruction at 168 MHz (a lower bound on the M4)"
-    result["axes"] = {a: {"instructions": _stats(axes["axis_instructions"][:, i]),
-                          "iterations": _stats(axes["iterations_pil"][:, i])}
+    result["axes"] = {a: {"instructions": stats(axes["axis_instructions"][:, i]),
+                          "iterations": stats(axes["iterations_pil"][:, i])}
                       for i, a in enumerate(AXES)}
     result["systick_cross_check"] = {"icount": "shift=0", "steps": len(ratio),
                                      "ticks_as_instructions_over_plugin_min": float(ratio.min()),
@@ -693,7 +688,7 @@ def measure_linear() -> dict:
         variant = build_firmware(gen, opt=opt)
         with PILController(variant, count_instructions=True) as pil:
             counts = lockstep(pil, host, d, "p1_path")["instructions"]
-        study[opt] = dict(_stats(counts), flash_bytes=footprint(variant, 0)["flash_bytes"])
+        study[opt] = dict(stats(counts), flash_bytes=footprint(variant, 0)["flash_bytes"])
     result["optimization_study"] = study
     return result
 
@@ -822,12 +817,12 @@ def _nmpc_costs(runs: dict, scenarios) -> dict:
     per = {}
     for name in scenarios:
         run = runs[name]
-        per[name] = {"instructions_per_step": _stats(run["instructions"]),
-                     "iterations": _stats(run["iterations_pil"][:, 0]),
+        per[name] = {"instructions_per_step": stats(run["instructions"]),
+                     "iterations": stats(run["iterations_pil"][:, 0]),
                      "steps_over_budget": int((run["instructions"] > BUDGET).sum()),
                      "parity_vs_host_float": dict(parity(run),
                                                   bit_identical=bool((run["u_pil"] == run["u_host"]).all()))}
-    return {"instructions_per_step": dict(_stats(every), scenarios=list(scenarios), steps=len(every)),
+    return {"instructions_per_step": dict(stats(every), scenarios=list(scenarios), steps=len(every)),
             "steps_over_budget": int((every > BUDGET).sum()), "scenarios": per}
 
 
