@@ -100,6 +100,26 @@ class OsqpConfig:
     angle_margin: float  # rad, tightening of angle bounds inside the QP
 
 
+QP_SOLVERS = ("osqp", "active_set")
+REALS = ("float", "double")
+
+
+@dataclass(frozen=True)
+class ActiveSetTolerances:
+    """Tolerances of the dual active-set solver in one real type (config [active_set.float] or
+    [active_set.double]); constraint rows are scaled to unit norm, so all three are relative."""
+    primal: float        # largest violation of a constraint at which a plan counts as primal feasible
+    dual: float          # a multiplier of the wrong sign by at most this counts as zero
+    pivot: float         # a new working-set pivot below this: the constraint is (nearly) dependent
+
+
+@dataclass(frozen=True)
+class ActiveSetConfig:
+    """The dual active-set QP solver (config [active_set]; used when [qp] solver = "active_set")."""
+    max_iter: dict       # axis -> iteration cap per control step (working-set changes + 1)
+    tolerances: dict     # "float" / "double" -> ActiveSetTolerances
+
+
 @dataclass(frozen=True)
 class SoftConfig:
     """Soft state constraints of the linear MPCs (config [soft_constraints])."""
@@ -178,6 +198,8 @@ class Config:
     estimator: EstimatorConfig
     osqp: OsqpConfig
     soft: SoftConfig
+    qp_solver: str       # the axis QP solver of the linear MPCs: "osqp" or "active_set"
+    active_set: ActiveSetConfig
     limits: LimitsConfig
     nmpc: NmpcConfig
     target: TargetConfig
@@ -268,6 +290,18 @@ def _axis(name: str, tree: dict) -> AxisConfig:
                       lo, hi, d_max)
 
 
+def _active_set(tree: dict) -> ActiveSetConfig:
+    caps = tree["max_iter"]
+    max_iter = {a: _number(caps, a, "active_set.max_iter", lo=1, hi=10000, integer=True) for a in AXES}
+    tolerances = {}
+    for real in REALS:
+        t = tree[real]
+        path = f"active_set.{real}"
+        tolerances[real] = ActiveSetTolerances(**{k: _number(t, k, path, lo=0.0, hi=1e-2, lo_open=True)
+                                                  for k in ("primal", "dual", "pivot")})
+    return ActiveSetConfig(max_iter, tolerances)
+
+
 def _build(tree: dict) -> Config:
     p = tree["plant"]
     plant = PlantConfig(
@@ -331,6 +365,10 @@ def _build(tree: dict) -> Config:
         raise ConfigError(f"'soft_constraints.enabled' must be true or false, got {sc['enabled']!r}")
     soft = SoftConfig(sc["enabled"], _number(sc, "l1_weight", "soft_constraints", lo=0.0, lo_open=True),
                       _number(sc, "l2_weight", "soft_constraints", lo=0.0, lo_open=True))
+    qp_solver = tree["qp"]["solver"]
+    if qp_solver not in QP_SOLVERS:
+        raise ConfigError(f"'qp.solver' = {qp_solver!r}; allowed: {', '.join(map(repr, QP_SOLVERS))}")
+    active_set = _active_set(tree["active_set"])
     lim = tree["limits"]
     limits = LimitsConfig(**{k: _number(lim, k, "limits", lo=0.0, lo_open=True) for k in lim})
     nm = tree["nmpc"]
@@ -378,7 +416,7 @@ def _build(tree: dict) -> Config:
         ram_bytes=_number(t, "ram_bytes", "target", lo=1, integer=True),
     )
     return Config(plant, Ts, d["input_box"], round_digits, delay_steps, axes, observer, sensors, estimator, osqp,
-                  soft, limits, nmpc, target, tree)
+                  soft, qp_solver, active_set, limits, nmpc, target, tree)
 
 
 def uniform_caps(cap: int) -> dict:

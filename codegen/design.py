@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .active_set import ActiveSetQp, active_set_qp
 from .config import AXES, Config, ConfigError
 from .estimator import Estimator, kalman_filter, output_observer
 from .input_box import InputBox, input_box
@@ -48,6 +49,7 @@ class AxisDesign:
     target: TargetMap
     qp: MpcQp
     osqp: dict                 # the OSQP settings its solver carries (codegen.osqp_setup)
+    active_set: ActiveSetQp    # the QP as the dual active-set solver takes it, its cap and tolerances
     bounds: np.ndarray         # (n,) plausibility limit per state (config [limits]); beyond: bad input
     ref_bound: float           # plausibility limit of the axis reference
     wraps: bool                # the output is an angle, compared modulo 2π (yaw)
@@ -172,7 +174,9 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     step = ac.reference_rate * config.Ts if math.isfinite(ac.reference_rate) else 0.0
     bounds, ref_bound = plausibility_bounds(config, sub)
     return AxisDesign(sub.name, sub, ac.N, ac.max_iter, step, Q, ac.R, K, P, lo, hi, smin, smax, margin, est,
-                      d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name), bounds, ref_bound,
+                      d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name),
+                      active_set_qp(qp, config.active_set.max_iter[sub.name], config.active_set.tolerances),
+                      bounds, ref_bound,
                       wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name))
 
 

@@ -3,7 +3,9 @@
 Layout of the output folder:
     quad_mpc.h, quad_mpc.c     the public header and the step (templates/)
     Makefile                   builds libquad_mpc.a with a C compiler alone
-    osqp/                      OSQP's library sources (once) and one workspace per axis (x_, y_, z_, yaw_)
+    osqp/                      ([qp] solver "osqp") OSQP's library sources (once) and one workspace per axis
+    quad_qp.h, quad_qp.c,      ([qp] solver "active_set") the dual active-set solver and its data
+    quad_qp_data.c             (codegen.emit_qp); no OSQP source then
     nmpc/                      (with_nmpc) the nonlinear MPC, its own Makefile and manifest
     manifest.json              config hash, tool versions, QP sizes, SHA-256 and size of every file
 
@@ -26,6 +28,7 @@ from . import status as st
 from .config import AXES, Config
 from .design import Design, design
 from .emit_nmpc import write_nmpc_tree
+from .emit_qp import write_qp
 from .mpc_qp import round_sig
 from .nmpc_problem import nmpc_problem
 from .osqp_setup import OSQP_STATUS, make_solver
@@ -63,10 +66,11 @@ def _numbers(a, real: str) -> list:
 def _axis_context(d: Design, a: str, real: str) -> dict:
     ax = d.axes[a]
     qp, est = ax.qp, ax.estimator
-    if np.any(qp.Mq != 0):
+    osqp = d.config.qp_solver == "osqp"
+    if osqp and np.any(qp.Mq != 0):
         raise ValueError(f"axis {a}: the C step assumes a constant q (set up once in the workspace)")
     return dict(
-        name=a, max_iter=ax.max_iter, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
+        name=a, max_iter=ax.max_iter if osqp else ax.active_set.max_iter, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
         z_blocks=[(b.start, b.stop, b.per_stage) for b in qp.staged_variables], y_rest=_numbers(qp.y_rest, real),
         y_blocks=[(b.start, b.stop, b.per_stage) for b in qp.staged_rows],
         output=ax.sub.output, velocity=ax.sub.velocity, index=list(ax.sub.index),
@@ -97,6 +101,7 @@ def render_context(d: Design, real: str) -> dict:
     axes = [_axis_context(d, a, real) for a in AXES]
     return dict(
         config_hash=cfg.hash, real=real, Ts=c_number(cfg.Ts, real), N=max(ax.N for ax in d.axes.values()),
+        solver=cfg.qp_solver, iteration_kind="ADMM" if cfg.qp_solver == "osqp" else "active-set",
         check_termination=cfg.osqp.check_termination,
         u_min=c_number(cfg.plant.u_min, real), u_max=c_number(cfg.plant.u_max, real),
         statuses=sorted(st.NAMES.items()),
@@ -158,16 +163,21 @@ def _emit_osqp(d: Design, folder: Path, real: str) -> None:
 
 def _manifest(d: Design, out: Path, real: str) -> dict:
     files = file_hashes(out)
-    return {
+    manifest = {
         "generator": "quadmpc",
         "config_hash": d.config.hash,
         "real": real,
         "tools": {name: importlib.metadata.version(name) for name in PINNED},
         "qp": {a: {"variables": d.axes[a].qp.nz, "constraints": d.axes[a].qp.nc,
                    "nnz_A": int(np.count_nonzero(d.axes[a].qp.A))} for a in AXES},
-        "osqp": {a: {k: v for k, v in d.axes[a].osqp.items() if k != "verbose"} for a in AXES},
         "files": files,
     }
+    if d.config.qp_solver == "osqp":
+        manifest["osqp"] = {a: {k: v for k, v in d.axes[a].osqp.items() if k != "verbose"} for a in AXES}
+    else:
+        manifest["active_set"] = {a: {"max_iter": d.axes[a].active_set.max_iter} for a in AXES}
+        manifest["active_set_tolerances"] = vars(d.config.active_set.tolerances[real])
+    return manifest
 
 
 def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = False) -> dict:
@@ -180,12 +190,16 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
         raise ValueError(f"real must be 'float' or 'double', got {real!r}")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              keep_trailing_newline=True)
-    osqp_dir = out / "osqp"
-    osqp_dir.mkdir(parents=True)
-    _emit_osqp(d, osqp_dir, real)
+    out.mkdir(parents=True)
     ctx = render_context(d, real)
-    ctx["osqp_sources"] = sorted(p.relative_to(out).as_posix() for p in (osqp_dir / "src").glob("*.c"))
-    ctx["workspaces"] = [f"osqp/{a}_workspace.c" for a in AXES]
+    if d.config.qp_solver == "osqp":
+        osqp_dir = out / "osqp"
+        osqp_dir.mkdir()
+        _emit_osqp(d, osqp_dir, real)
+        ctx["osqp_sources"] = sorted(p.relative_to(out).as_posix() for p in (osqp_dir / "src").glob("*.c"))
+        ctx["workspaces"] = [f"osqp/{a}_workspace.c" for a in AXES]
+    else:
+        write_qp(d, out, real, env)
     ctx["flight"] = with_nmpc
     ctx["handback_after"] = d.config.nmpc.handback_after
     for name in ("quad_mpc.h", "quad_mpc.c", "Makefile"):

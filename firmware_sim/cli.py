@@ -3,7 +3,7 @@ prints; nothing imports it.
 
     quadmpc config | design | generate | sil | demo | campaign | campaign-table | plot | report | bench | target | fuzz | mutate
 
---config takes a TOML file or a built-in config's name (default, flight); a scenario is a TOML file
+--config takes a TOML file or a built-in config's name (default, flight, flight_osqp); a scenario is a TOML file
 or a built-in scenario's name (t1_all, p1_path, ...). Outputs go where --out says, or under the
 current folder; builds go to the build cache (quadmpc.firmware_sim.paths).
 """
@@ -166,13 +166,15 @@ def cmd_report(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from quadmpc.firmware_sim.bench import linear, nmpc
+    from quadmpc.firmware_sim.bench import linear, nmpc, qp
     from quadmpc.firmware_sim.bench.peers import run as peers
     parts = args.parts.split(",")
     if "linear" in parts:
         linear.run()
     if "nmpc" in parts:
         nmpc.run()
+    if "qp" in parts:
+        qp.run()
     if "peers" in parts:
         return peers.main([])
     return 0
@@ -218,7 +220,7 @@ def cmd_fuzz(args) -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="quadmpc", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    config_help = "a config file, or a built-in config's name (default, flight)"
+    config_help = "a config file, or a built-in config's name (default, flight, flight_osqp)"
 
     def verb(name, func, help, config=True):
         p = sub.add_parser(name, help=help)
@@ -263,10 +265,10 @@ def main(argv=None) -> int:
              config=False)
     p.add_argument("--out", default="report")
     p = verb("bench", cmd_bench, "timing, instruction counts and the peers (results/bench_*.json)", config=False)
-    p.add_argument("--parts", default="linear,nmpc,peers", help="comma-separated subset of linear,nmpc,peers")
+    p.add_argument("--parts", default="linear,nmpc,qp,peers", help="comma-separated subset of linear,nmpc,qp,peers")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "
                                    "(results/target.json)", config=False)
-    p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc (default: both)")
+    p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc,linear_active_set (default: all)")
     p = verb("fuzz", cmd_fuzz, "libFuzzer on the generated C (clang from Debian, needs root to install)",
              config=False)
     p.add_argument("--seconds", type=float, default=300, help="fuzzing time of all targets together")

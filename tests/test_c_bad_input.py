@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import INPUT_TOL, axis_boxes, merged
 from quadmpc.codegen import status as st
+from quadmpc.codegen.config import load_config
 from quadmpc.codegen.model import IDX
 from quadmpc.codegen.output import file_hashes
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
@@ -20,9 +21,10 @@ STATE_AXIS = {"wy": 0, "pitch": 0, "vx": 0, "px": 0, "wx": 1, "roll": 1, "vy": 1
               "vz": 2, "pz": 2, "wz": 3, "yaw": 3}
 
 
-@pytest.fixture
-def ctl(default_design):
-    c = CController(generated_dir(default_design.config, "float"))
+@pytest.fixture(params=["osqp", "active_set"])
+def ctl(request):
+    """The float build with either QP solver ([qp] solver): the same API, the same answers to bad input."""
+    c = CController(generated_dir(load_config(overrides={"qp": {"solver": request.param}}), "float"))
     c.reset()
     return c
 
@@ -109,7 +111,8 @@ def test_state_far_outside_the_feasible_set(ctl, state, value):
     if state in ("yaw",):
         assert r.status[axis] == st.SOLVED
     elif state in ("px", "py", "pz", "roll", "pitch", "vx", "wz"):
-        assert r.status[axis] in (st.PRIMAL_INFEASIBLE, st.MAX_ITER)
+        # the float active set may also give up with SOLVER_ERROR (measured: roll 1 rad, 77 iterations)
+        assert r.status[axis] in (st.PRIMAL_INFEASIBLE, st.MAX_ITER, st.SOLVER_ERROR)
     assert list(recover(ctl).status) == [st.SOLVED] * 4
 
 

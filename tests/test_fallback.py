@@ -146,7 +146,7 @@ def test_reference_governor_moves_at_its_rate_and_respects_the_yaw_wrap(kind):
 
     from quadmpc.codegen.model import IDX
 
-    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight.toml"))
+    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight_osqp.toml"))
     ctl = ReferenceController(d) if kind == "python" else CController(generated_dir(d.config, "double"))
     ctl.reset()
     x = np.zeros(12)

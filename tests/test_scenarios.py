@@ -108,19 +108,17 @@ def test_offset_free_z_on_the_path(fly, controller):
     assert np.abs((noest.x[:, z] - noest.ref[:, r]) - e_clean)[after].min() > 1e-2
 
 
-FLIGHT = Path(__file__).resolve().parent.parent / "configs" / "flight.toml"
-
-
-@pytest.fixture(scope="module")
-def flight_design():
-    return design(load_config(FLIGHT))
+@pytest.fixture(scope="module", params=("flight", "flight_osqp"))
+def flight_design(request):
+    return design(load_config(request.param))
 
 
 @pytest.mark.parametrize("name", R1 + T1 + ["p1_path", "d1_t1_z", "d1_t1_all"])
 def test_flight_profile_meets_spec(flight_design, name):
-    """configs/flight.toml (iteration caps that fit 50 Hz on the target, reference governor): SPEC
-    §5 still holds — every axis settled within 8 s on R1/T1, constraints hold, D1's z offset under
-    1 mm — and at most UNSOLVED axis steps fall back (the governor keeps the QPs easy)."""
+    """The flight profiles, configs/flight.toml (the active-set solver, default responses) and
+    configs/flight_osqp.toml (OSQP, iteration caps that fit 50 Hz on the target, reference
+    governor): SPEC §5 still holds — every axis settled within 8 s on R1/T1, constraints hold, D1's z
+    offset under 1 mm — and at most UNSOLVED axis steps fall back."""
     sc = load_scenario(SCENARIOS / f"{name}.toml")
     run = run_scenario(sc, ReferenceController(flight_design), flight_design.config.plant, flight_design.config.Ts)
     m = compute_metrics(run)

@@ -53,9 +53,19 @@ def start(d, scenario, controllers):
     return Plant(d.config.plant, d.config.Ts, rotor_bias=scenario.rotor_bias), scenario.x0_vector()
 
 
-@pytest.fixture(scope="module")
-def lockstep(default_design):
-    d = default_design
+AS = {"qp": {"solver": "active_set"}}
+
+
+def cap(ax, solver: str) -> int:
+    """The iteration cap of an axis design under its config's solver."""
+    return ax.active_set.max_iter if solver == "active_set" else ax.max_iter
+
+
+@pytest.fixture(scope="module", params=["osqp", "active_set"])
+def lockstep(request, default_design):
+    """Per solver ([qp] solver), the rows of every checked scenario: (Python, C double, C float,
+    error of the Python's first input against the exact optimum per solved axis, a state row binds)."""
+    d = default_design if request.param == "osqp" else design(load_config(overrides=AS))
     c_double = CController(generated_dir(d.config, "double"))
     c_float = CController(generated_dir(d.config, "float"))
     out = {}
@@ -73,6 +83,7 @@ def lockstep(default_design):
             rows.append((rp, c_double.step(x, ref), c_float.step(x, ref), err, binds))
             x = plant.step(x, rp.u)
         out[name] = rows
+    out["solver"] = request.param
     return out
 
 
@@ -108,24 +119,25 @@ def test_parity_covers_binding_constraints_and_the_observer(lockstep, default_de
 @pytest.mark.parametrize("name", ("p1_path", "d1_path"))
 def test_first_input_is_accurate(lockstep, name):
     """Parity is not accuracy: against the exact optimum of the same QP, the applied first input is
-    within p95 <= 1e-3 and max <= 2e-2 (subsystem input units) over every solved axis step."""
+    within p95 <= 1e-3 and max <= 2e-2 (subsystem input units) over every solved axis step; with the
+    active-set solver, which is exact, within 1e-9, and every axis solves every step."""
     errs = np.array([e for _, _, _, err, _ in lockstep[name] for e in err.values()])
     assert len(errs) > 700
     assert np.percentile(errs, 95) <= 1e-3
     assert errs.max() <= 2e-2
+    if lockstep["solver"] == "active_set":
+        assert errs.max() <= 1e-9
+        assert all((rp.status == 0).all() for rp, *_ in lockstep[name])
 
 
+@pytest.mark.parametrize("profile", ("flight", "flight_osqp"))
 @pytest.mark.parametrize("name", ("t1_all", "r1_yaw_neg"))
-def test_governed_double_build_equals_python(name):
-    """configs/flight.toml switches on the reference governor and tight caps: the double build
-    still gives the Python controller's rotor commands to 1e-6, with identical statuses and
-    iterations, each within its axis' cap."""
-    from pathlib import Path
-
-    from quadmpc.codegen.config import load_config
-    from quadmpc.codegen.design import design
-
-    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight.toml"))
+def test_flight_double_build_equals_python(profile, name):
+    """The flight profiles, configs/flight.toml (the active-set solver at its flight caps) and
+    configs/flight_osqp.toml (OSQP, the reference governor and tight caps): the double build still
+    gives the Python controller's rotor commands to 1e-6, with identical statuses and iterations,
+    each within its axis' cap."""
+    d = design(load_config(profile))
     sc = load_scenario(SCENARIOS / f"{name}.toml")
     py, c = ReferenceController(d), CController(generated_dir(d.config, "double"))
     c.reset()
@@ -136,7 +148,7 @@ def test_governed_double_build_equals_python(name):
         rp, rc = py.step(x, ref), c.step(x, ref)
         assert np.abs(rp.u - rc.u).max() <= 1e-6 and list(rp.status) == list(rc.status)
         assert list(rp.iterations) == list(rc.iterations)
-        assert all(rc.iterations[i] <= d.axes[a].max_iter for i, a in enumerate(AXES))
+        assert all(rc.iterations[i] <= cap(d.axes[a], d.config.qp_solver) for i, a in enumerate(AXES))
         x = plant.step(x, rp.u)
 
 
@@ -194,18 +206,23 @@ BRANCHES_CAPPED = BRANCHES | {"fallback, no plan: zero warm start"}
 def hostile(default_design):
     """Hostile locksteps: t1_all with a -0.2 rotor bias (beyond the d_max = 0.15 the z target
     compensates) on the default design, and t1_all on a design capped at 5 iterations per axis
-    (most transient solves fail)."""
+    (most transient solves fail); the same two with the active-set solver (capped: its cap at 5,
+    so transients stop at the cap with a plan that is not primal feasible)."""
     capped = design(load_config(overrides=uniform_caps(5)))
+    as_default = design(load_config(overrides=AS))
+    as_capped = design(load_config(overrides={**AS, "active_set": {"max_iter": {a: 5 for a in AXES}}}))
     sc = load_scenario(SCENARIOS / "t1_all.toml")
     biased = dataclasses.replace(sc, rotor_bias=-0.2)
     out = {}
-    for name, d, scenario in (("default", default_design, biased), ("capped", capped, sc)):
+    for name, d, scenario in (("default", default_design, biased), ("capped", capped, sc),
+                              ("active_set", as_default, biased), ("active_set capped", as_capped, sc)):
         out[name] = hostile_lockstep(d, CController(generated_dir(d.config, "double")),
                                      CController(generated_dir(d.config, "float")), scenario, 50)
     return out
 
 
-@pytest.mark.parametrize("name, branches", [("default", BRANCHES), ("capped", BRANCHES_CAPPED)])
+@pytest.mark.parametrize("name, branches", [("default", BRANCHES), ("capped", BRANCHES_CAPPED),
+                                            ("active_set", BRANCHES), ("active_set capped", BRANCHES_CAPPED)])
 def test_double_build_equals_python_on_every_branch(hostile, name, branches):
     """Bad input, infeasible QPs, unconverged solves, plans aged by several steps, a bias beyond
     d_max: the double build gives the Python twin's axis inputs and rotor commands to 1e-6,
@@ -220,7 +237,7 @@ def test_double_build_equals_python_on_every_branch(hostile, name, branches):
     assert branches <= reached, branches - reached
 
 
-@pytest.mark.parametrize("name", ["default", "capped"])
+@pytest.mark.parametrize("name", ["default", "capped", "active_set", "active_set capped"])
 def test_float_build_follows_python_on_every_branch(hostile, name):
     """The float build on the same hostile inputs: the same status on every axis and step, and
     rotor commands within 1e-3 of the Python twin's."""

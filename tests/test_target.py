@@ -297,14 +297,14 @@ def test_pil_removes_the_rotor_bias_on_the_path(pil_fly):
 
 
 def test_flight_profile_fits_the_budget(toolchain, default_design):
-    """configs/flight.toml: with every axis forced to run to its cap (unreachable tolerances), a
+    """configs/flight_osqp.toml: with every axis forced to run to its cap (unreachable tolerances), a
     step costs at most 1.68 M instructions on the target (half a 50 Hz period at 168 MHz), counted
     by the plugin over the 20 hardest P1 states (those whose solves took the default controller the
     most iterations); instruction counts are repeatable, so asserted."""
     from quadmpc.codegen.config import load_config
     from quadmpc.firmware_sim.bench.linear import record
 
-    cfg = load_config("flight")
+    cfg = load_config("flight_osqp")
     caps = {a: cfg.axes[a].max_iter for a in ("x", "y", "z", "yaw")}
     p1 = record(default_design, "p1_path")
     head = measure.hardest(p1["iterations"])
@@ -314,14 +314,16 @@ def test_flight_profile_fits_the_budget(toolchain, default_design):
     assert worst.max() <= cfg.target.budget_instructions
 
 
-def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain):
-    """The flight profile flown on the target: P1 with its tight caps and its reference governor:
-    at most UNSOLVED axis steps fall back, roll/pitch stay within 0.035 + 1e-4 rad, the rotors
-    strictly inside [0, 1.5] (never clipped), and no step exceeds the instruction budget."""
+@pytest.mark.parametrize("profile", ["flight", "flight_osqp"])
+def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain, profile):
+    """The flight profiles flown on the target (P1; the active-set solver, or OSQP with its tight
+    caps and its reference governor): at most UNSOLVED axis steps fall back, roll/pitch stay within
+    0.035 + 1e-4 rad, the rotors strictly inside [0, 1.5] (never clipped), and no step exceeds the
+    instruction budget."""
     from quadmpc.codegen.config import load_config
     from quadmpc.codegen.design import design
 
-    cfg = load_config("flight")
+    cfg = load_config(profile)
     d = design(cfg)
     with qemu.PILController(build.build_firmware(generated_dir(cfg, "float")), count_instructions=True) as ctl:
         run = run_scenario(load_scenario(SCENARIOS / "p1_path.toml"), ctl, d.config.plant, d.config.Ts)

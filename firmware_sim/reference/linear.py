@@ -3,9 +3,10 @@
 One step, per axis: check the input, update the axis' estimator (a Kalman filter of the state and
 an input disturbance, or z's observer; see codegen.estimator), form the steady-state target with
 the disturbance estimate (yaw modulo 2π), predict one sample ahead when the command acts one
-sample late (delay_steps), fill q, l, u from the QP's affine maps, solve with OSQP warm-started from the last
-solution shifted one stage (MpcQp.shift), and apply the first input if and only if the solver
-reports solved. Anything else applies the saturated LQR law on an error governed into the
+sample late (delay_steps), fill q, l, u from the QP's affine maps, solve with OSQP (or, with
+[qp] solver = "active_set", the numpy twin of the generated dual active-set solver,
+reference/active_set.py) warm-started from the last solution shifted one stage (MpcQp.shift), and
+apply the first input if and only if the solver reports solved. Anything else applies the saturated LQR law on an error governed into the
 terminal set (see fallback) and reports why. Then merge into rotor commands (yaw gives way first
 when a rotor would leave its limits), clip, and feed each axis' estimator the input it applied.
 
@@ -23,6 +24,7 @@ from quadmpc.codegen.design import AxisDesign, Design
 from quadmpc.codegen.model import wrap_angle
 from quadmpc.codegen.osqp_setup import OSQP_STATUS, make_solver
 from quadmpc.firmware_sim.protocol import StepResult
+from quadmpc.firmware_sim.reference import active_set
 
 
 def input_ok(bounds: np.ndarray, ref_bound: float, xa: np.ndarray, ref: float) -> bool:
@@ -102,8 +104,9 @@ class ReferenceController:
 
     def reset(self) -> None:
         d = self.design
-        self.solvers = {a: make_solver(d.axes[a].qp, d.axes[a].osqp) for a in AXES}
-        for a in AXES:
+        self.active_set = d.config.qp_solver == "active_set"
+        self.solvers = {} if self.active_set else {a: make_solver(d.axes[a].qp, d.axes[a].osqp) for a in AXES}
+        for a in self.solvers:
             self.solvers[a].warm_start(x=np.zeros(d.axes[a].qp.nz), y=d.axes[a].qp.y_rest)
         self.estimator = True
         self.xhat = {}                    # axis -> estimate [x; d], once a good measurement came
@@ -160,24 +163,40 @@ class ReferenceController:
         if status != st.SOLVED:
             return self.fall_back(a, x0, xs, us), status, 0
         self.us_last[a] = us
-        self.last_theta[a] = ax.qp.theta(x0, xs, us)
-        q, l, u = ax.qp.vectors(x0, xs, us)
-        solver = self.solvers[a]
-        solver.update(q=q, l=l, u=u)
-        if a in self.plan:
-            z_ws, y_ws = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)
-            solver.warm_start(x=z_ws, y=y_ws)
-        res = solver.solve(raise_error=False)
-        status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
+        theta = self.last_theta[a] = ax.qp.theta(x0, xs, us)
+        if self.active_set:
+            z, y, status, iterations = self.solve_active_set(a, theta)
+        else:
+            q, l, u = ax.qp.vectors(x0, xs, us)
+            solver = self.solvers[a]
+            solver.update(q=q, l=l, u=u)
+            if a in self.plan:
+                z_ws, y_ws = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)
+                solver.warm_start(x=z_ws, y=y_ws)
+            res = solver.solve(raise_error=False)
+            z, y, iterations = res.x, res.y, int(res.info.iter)
+            status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
         if status == st.SOLVED:
-            v = ax.qp.first_input(ax.qp.theta(x0, xs, us), res.x)
+            v = ax.qp.first_input(theta, z)
             if math.isfinite(v):
                 self.last_v[a] = v
-                self.plan[a] = (res.x.copy(), res.y.copy())
+                self.plan[a] = (z.copy(), y.copy())
                 self.plan_age[a] = 0
-                return v, status, int(res.info.iter)
+                return v, status, iterations
             status = st.SOLVER_ERROR
-        return self.fall_back(a, x0, xs, us), status, int(res.info.iter)
+        return self.fall_back(a, x0, xs, us), status, iterations
+
+    def solve_active_set(self, a: str, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+        """(z, working set, status, iterations) of the dual active-set twin, warm-started from the
+        last plan's working set shifted one stage (MpcQp.shift: freed slack rows at rest, i.e. at
+        their bound; without a plan the QP's cold working set). z: the full plan, its first entry
+        the one the C computes."""
+        ax = self.design.axes[a]
+        warm = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)[1] if a in self.plan else None
+        sol = active_set.solve(ax.active_set, theta, warm)
+        z = ax.active_set.plan(theta, sol.lam)
+        z[0] = sol.z0
+        return z, sol.signs, sol.status, sol.iterations
 
     def govern(self, a: str, r: float, y: float) -> float:
         """Reference governor: the reference the axis tracks moves towards r by at most
@@ -207,7 +226,7 @@ class ReferenceController:
         ax = self.design.axes[a]
         if a in self.plan:
             self.plan_age[a] += 1
-        else:
+        elif not self.active_set:
             self.solvers[a].warm_start(x=np.zeros(ax.qp.nz), y=ax.qp.y_rest)
         return fallback(self.design, ax, x0, xs, us)
 

@@ -1,7 +1,8 @@
 """What `quadmpc target` measures on the emulated Cortex-M4F, for the linear MPC and the rti NMPC:
 footprint, instructions per step (linear: also per axis and per ADMM iteration, the worst case with
 every axis at its cap, the flight profile; NMPC: per horizon N and the largest N that fits the
-RAM), PIL parity with the host float build, and the SysTick cross-check of the instruction count.
+RAM), PIL parity with the host float build, and the SysTick cross-check of the instruction count;
+and the linear MPC with the dual active-set solver on the default design (linear_active_set).
 Budgets come from the config's [target] table. `measure()` writes results/target.json."""
 from __future__ import annotations
 
@@ -132,9 +133,9 @@ def hardest(iterations: np.ndarray, count: int = 20) -> np.ndarray:
 
 
 def flight_profile(p1: dict) -> dict:
-    """configs/flight.toml on the target: the worst case with every axis at its cap (measured over
-    the 20 hardest P1 states), and P1 flown in the loop with it."""
-    cfg = load_config("flight")
+    """configs/flight_osqp.toml (the OSQP flight profile) on the target: the worst case with every
+    axis at its cap (measured over the 20 hardest P1 states), and P1 flown in the loop with it."""
+    cfg = load_config("flight_osqp")
     caps = {a: cfg.axes[a].max_iter for a in AXES}
     head = hardest(p1["iterations_host"])
     worst = capped_counts(capped_config(caps), p1["x"][head], p1["ref"][head])[0]
@@ -144,7 +145,7 @@ def flight_profile(p1: dict) -> dict:
                        cpu_hz=cfg.target.cpu_hz) as pil:
         run = run_scenario(sc, pil, d.config.plant, d.config.Ts)
     m = compute_metrics(run)
-    return {"config": "configs/flight.toml", "caps": caps, "budget": cfg.target.budget_instructions,
+    return {"config": "configs/flight_osqp.toml", "caps": caps, "budget": cfg.target.budget_instructions,
             "every_axis_at_its_cap_max": float(worst.max()),
             "p1_instructions_per_step": dict(zip(("median", "p99", "max"),
                                                  (m["solve_time_c_us"][k] * cfg.target.cpu_hz / 1e6 for k in ("median", "p99", "max")))),
@@ -394,7 +395,121 @@ def measure_nmpc() -> dict:
     return result
 
 
-MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc}
+RECORDED = ("p1_path", "r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg", "r1_yaw_pos",
+            "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all")
+HARD_SAMPLES = 4000             # feasible parameters per axis searched for the hardest cold QP
+LAST_ITERATIONS = 6             # its last iterations whose cost is measured one by one
+
+
+def pil_state(d, thetas: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(x (12,), ref (4,)) whose first step after a reset poses axis a the QP of thetas[a] =
+    [x0, xs, us] (us = 0: no disturbance estimate yet; xs = Mr ref puts ref at the output)."""
+    x, ref = np.zeros(12), np.zeros(4)
+    for a, theta in thetas.items():
+        ax = d.axes[a]
+        x[list(ax.sub.index)] = theta[:ax.qp.n]
+        ref[ax.ref_index] = theta[ax.qp.n + ax.sub.output]
+    return x, ref
+
+
+def hardest_qps(d_uncapped, count: int = HARD_SAMPLES) -> dict:
+    """{axis: (theta, iterations)}: the sampled feasible QP (no disturbance) whose cold solve takes
+    the most iterations, by the host float build (the target's, step for step) with its caps lifted."""
+    from quadmpc.firmware_sim.bench.qp_samples import FeasibleSampler
+    from quadmpc.firmware_sim.host.qp import ActiveSetC
+    c = ActiveSetC(generated_dir(d_uncapped.config, "float"))
+    out = {}
+    for a in AXES:
+        theta, _, _ = FeasibleSampler(d_uncapped, a, seed=11, disturbance=False).sample(count)
+        it = c.solve(a, theta)["iterations"]
+        out[a] = (theta[int(np.argmax(it))], int(it.max()))
+    return out
+
+
+def axis_counts(cfg, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(instructions per axis (4,), iterations (4,)) of the first step after a reset at (x, ref), on
+    the profiling image of config cfg."""
+    with PILController(build_firmware(generated_dir(cfg, "float"), profiling=True), count_instructions=True) as pil:
+        pil.reset()
+        r = pil.step(x, ref)
+        return np.array(pil.axis_instructions), np.array(r.iterations)
+
+
+def active_set_worst_case(cfg, d) -> dict:
+    """Every axis at its cap: one step posing each axis its hardest sampled cold QP (the sampled QP
+    whose solve takes the most iterations, by the host). An axis whose QP needs more than its cap
+    runs exactly to it: measured. An axis that finishes earlier (c iterations, I(c) instructions,
+    its final check included) is extended to its cap at the largest cost of one of its last
+    LAST_ITERATIONS iterations (variants capped at c - j, at its largest working sets):
+    I(c) + (cap - c) * per_iteration. Not in that extension: an iteration whose final check fails
+    (refinement and recheck; rare, in float) costs final_iteration more."""
+    from quadmpc.firmware_sim.bench.qp import active_set_config, uncapped_config
+    hard = hardest_qps(design(uncapped_config(cfg.effective)))
+    x, ref = pil_state(d, {a: th for a, (th, _) in hard.items()})
+    full = np.array([hard[a][1] for a in AXES])
+    caps = np.array([cfg.active_set.max_iter[a] for a in AXES])
+    uncapped = active_set_config({"active_set": {"max_iter": {a: int(c) for a, c in zip(AXES, np.maximum(full, caps))}}},
+                                 base=cfg.effective)
+    steps, its = axis_counts(uncapped, x, ref)
+    if not (its == full).all():
+        raise RuntimeError(f"the target's iterations {its} differ from the host's {full}")
+    short = full <= caps                          # axes that finish before their cap
+    at_cap, _ = axis_counts(cfg, x, ref)
+    counts = [steps]
+    for j in range(1, LAST_ITERATIONS + 1):
+        capped = {a: int(c - j) if s_ else int(cap) for a, c, cap, s_ in zip(AXES, full, caps, short)}
+        counts.append(axis_counts(active_set_config({"active_set": {"max_iter": capped}}, base=cfg.effective), x, ref)[0])
+    counts = np.array(counts)
+    per_iteration = (counts[1:-1] - counts[2:]).max(axis=0)
+    final = counts[0] - counts[1]
+    per_axis = np.where(short, steps + (caps - full) * per_iteration, at_cap)
+    return {"every_axis_at_cap": float(per_axis.sum()), "caps": dict(zip(AXES, caps.tolist())),
+            "hardest_cold_iterations": dict(zip(AXES, full.tolist())),
+            "hardest_cold_instructions": dict(zip(AXES, steps.tolist())),
+            "measured_at_cap": dict(zip(AXES, (~short).tolist())),
+            "per_axis_at_cap": dict(zip(AXES, per_axis.tolist())),
+            "per_iteration_max": dict(zip(AXES, np.where(short, per_iteration, 0).tolist())),
+            "final_iteration": dict(zip(AXES, np.where(short, final, 0).tolist()))}
+
+
+def measure_linear_active_set() -> dict:
+    """The linear MPC with the dual active-set solver on the default design (default tuning, no
+    reference governor), as configs/flight.toml flies it (the solver, caps within the budget):
+    instructions per step over every step of P1, R1 and T1 (lockstep with the host float build,
+    parity), the worst case with every axis at its cap (active_set_worst_case), footprint."""
+    ensure_toolchain()
+    cfg = load_config("flight")
+    d = design(cfg)
+    gen = generated_dir(cfg, "float")
+    host = CController(gen)
+    fw = build_firmware(gen)
+    steps, iters, par = [], [], {}
+    with PILController(fw, count_instructions=True) as pil:
+        for name in RECORDED:
+            run = lockstep(pil, host, d, name)
+            steps.append(run["instructions"])
+            iters.append(run["iterations_pil"])
+            par[name] = parity(run)
+        stack_used, _ = stack_probe(pil)
+    fp = footprint(fw, stack_used)
+    every = np.concatenate(steps)
+    result = {"config": "configs/flight.toml",
+              "machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
+                         f"{version([QEMU, '--version'])}", "cflags": list(fw.cflags),
+              "budget": cfg.target.budget_instructions, "ram_budget_bytes": cfg.target.ram_bytes,
+              "instructions_per_step": dict(stats(every), scenarios=list(RECORDED), steps=len(every)),
+              "iterations_max": dict(zip(AXES, np.concatenate(iters).max(axis=0).tolist())),
+              "ram_bytes": fp["ram_bytes"], "flash_bytes": fp["flash_bytes"],
+              "footprint": {k: fp[k] for k in ("data_bss_bytes", "stack_bytes", "stack_reserved_bytes", "linked")},
+              "parity_vs_host_float": {"max_abs_du": max(p["max_abs_du"] for p in par.values()),
+                                       "steps_with_other_status": sum(p["steps_with_other_status"] for p in par.values()),
+                                       "steps_with_other_iterations": sum(p["steps_with_other_iterations"]
+                                                                          for p in par.values())}}
+    result.update(active_set_worst_case(cfg, d))
+    return result
+
+
+MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_set": measure_linear_active_set}
 
 
 def measure(out: Path | None = None, parts=tuple(MEASUREMENTS)) -> dict:

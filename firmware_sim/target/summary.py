@@ -8,6 +8,23 @@ def print_report(results: dict) -> None:
         print_linear_report(results["linear"])
     if "nmpc" in results:
         print_nmpc_report(results["nmpc"])
+    if "linear_active_set" in results:
+        print_linear_active_set_report(results["linear_active_set"])
+
+
+def print_linear_active_set_report(r: dict) -> None:
+    """The numbers of measure_linear_active_set() as a short table."""
+    ins = r["instructions_per_step"]
+    print(f"linear MPC, dual active-set solver ({r['config']}): flash {r['flash_bytes']} B, RAM {r['ram_bytes']} B "
+          f"(budget {r['ram_budget_bytes']} B)")
+    print(f"  instructions per step over {ins['steps']} steps of P1, R1, T1: median {ins['median']:.0f}, "
+          f"p99 {ins['p99']:.0f}, max {ins['max']:.0f}; iterations max {r['iterations_max']}")
+    print(f"  every axis at its cap {r['caps']}: {r['every_axis_at_cap']:.0f} instructions (budget {r['budget']:.0f}); "
+          f"per axis {r['per_axis_at_cap']}, measured at the cap {r['measured_at_cap']} (the hardest sampled cold "
+          f"QPs take {r['hardest_cold_iterations']} iterations, {r['hardest_cold_instructions']} instructions)")
+    p = r["parity_vs_host_float"]
+    print(f"  PIL vs host float: max |du| {p['max_abs_du']:.1e}, steps with other status {p['steps_with_other_status']}, "
+          f"other iterations {p['steps_with_other_iterations']}")
 
 
 def _print_footprint(label: str, r: dict) -> None:

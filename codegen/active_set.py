@@ -1,0 +1,132 @@
+"""The axis QP as the dual active-set solver sees it: a least-distance problem on unit rows.
+
+The condensed QP (codegen.mpc_qp) min 1/2 z'Pz + q'z s.t. l <= A z <= u, with P diagonal and
+positive, becomes with w = R z + R^-1 q (R = P^1/2, diagonal)
+
+    min 1/2 ||w||^2   s.t.   dl <= M w <= du,     M = S A R^-1,
+    dl = S (l + A P^-1 q),   du = S (u + A P^-1 q),
+
+S scaling every row of A R^-1 to unit norm (so every tolerance is relative and the Gram matrix
+G = M M' has a unit diagonal). Each row bounds one quantity from both sides, so both bounds share
+one affine map: dl = E p + el, du = E p + eu (el = -inf or eu = +inf where a side is free), of the
+deviation parameters p = [x0 - xs, xs, us] rather than theta = [x0, xs, us]: the QP depends on the
+state through x0 - xs, and a map of theta would subtract two large numbers (a position far from the
+origin) inside every bound, which costs a float build its accuracy. The solver factorizes working
+sets of G, checks the plan w = -M[W]' lam on the unit rows M, and the controller needs only the
+first decision variable, z_0 = g[W] . lam + f0 . p + f0c.
+
+The QP data are already rounded by the design (round_digits); what is derived here is computed
+with correctly rounded sums (math.fsum) and kept in full double precision, so the Python twin
+(firmware_sim/reference/active_set.py) and the generated C read the same numbers on any machine.
+(Rounding G to 12 digits would perturb an ill-conditioned working set by its condition number
+times 1e-12: errors up to 5e-8 in double.)
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mpc_qp import MpcQp
+
+
+@dataclass(frozen=True, eq=False)
+class ActiveSetQp:
+    """The least-distance form of one axis QP; nz variables, nc constraints, nt = 2 n + 1
+    parameters."""
+    n: int                 # states: theta = [x0 (n), xs (n), us], p = [x0 - xs, xs, us]
+    G: np.ndarray          # (nc, nc) Gram matrix of the unit rows, symmetric, unit diagonal
+    M: np.ndarray          # (nc, nz) the unit rows
+    E: np.ndarray          # (nc, nt) dl = E p + el, du = E p + eu
+    el: np.ndarray         # (nc,) -inf where the row has no lower bound
+    eu: np.ndarray         # (nc,) +inf where the row has no upper bound
+    g: np.ndarray          # (nc,) z_0 = g[W] . lam + f0 . p + f0c
+    f0: np.ndarray         # (nt,)
+    f0c: float
+    r: np.ndarray          # (nz,) sqrt of the Hessian diagonal: z = (w - q / r) / r
+    Mq: np.ndarray         # (nz, nt) q = Mq theta + cq, as in the QP
+    cq: np.ndarray         # (nz,)
+    row_scale: np.ndarray  # (nc,) S: QP multipliers y = S lam
+    cold: np.ndarray       # (nc,) working set of a cold start: +1 / -1 where the upper / lower bound
+                           # holds at hover (theta = 0) with z = 0, the hover plan of a prestabilized QP
+    max_iter: int          # iteration cap per solve ([active_set.max_iter])
+    tolerances: dict       # "float" / "double" -> config.ActiveSetTolerances
+
+    @property
+    def nz(self) -> int:
+        return self.M.shape[1]
+
+    @property
+    def nc(self) -> int:
+        return self.M.shape[0]
+
+    @property
+    def nt(self) -> int:
+        return self.E.shape[1]
+
+    def deviation(self, theta: np.ndarray) -> np.ndarray:
+        """p = [x0 - xs, xs, us] of theta = [x0, xs, us] (nt,)."""
+        p = np.array(theta, dtype=float)
+        p[:self.n] = p[:self.n] - p[self.n:2 * self.n]
+        return p
+
+    def bounds(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dl, du) (nc,) at parameters theta (nt,)."""
+        c = self.E @ self.deviation(theta)
+        return c + self.el, c + self.eu
+
+    def plan(self, theta: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """The full decision vector z (nz,) of multipliers lam (nc,, zero off the working set)."""
+        w = -self.M.T @ lam
+        q = self.Mq @ theta + self.cq
+        return (w - q / self.r) / self.r
+
+
+def exact_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B with every sum correctly rounded (math.fsum): the same bits on every machine, which a
+    BLAS product need not give."""
+    return np.array([[math.fsum(a * b) for b in B.T] for a in A]).reshape(A.shape[0], B.shape[1])
+
+
+def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
+    """The least-distance form of `qp` (see the module docstring). Raises ValueError for a QP outside
+    the form the solver takes: a Hessian that is not diagonal and positive, a zero row, a row with
+    no bound, an equality row, or a row whose two finite bounds move with different maps of theta."""
+    P = np.asarray(qp.P, dtype=float)
+    h = np.diag(P).copy()
+    if np.any(P != np.diag(h)) or np.any(h <= 0):
+        raise ValueError(f"axis {qp.name}: the active-set solver needs a diagonal, positive Hessian")
+    r = np.sqrt(h)
+    Ar = qp.A / r
+    norms = np.sqrt([math.fsum(row * row) for row in Ar])
+    if np.any(norms == 0):
+        raise ValueError(f"axis {qp.name}: constraint rows {np.flatnonzero(norms == 0).tolist()} are zero")
+    lower, upper = np.isfinite(qp.cl), np.isfinite(qp.cu)
+    if np.any(~lower & ~upper):
+        raise ValueError(f"axis {qp.name}: rows {np.flatnonzero(~lower & ~upper).tolist()} bound nothing")
+    both = lower & upper
+    if np.any(both & np.any(qp.Ml != qp.Mu, axis=1)):
+        raise ValueError(f"axis {qp.name}: a row's lower and upper bound move with different maps of theta")
+    if np.any(both & (qp.cl >= qp.cu)):
+        raise ValueError(f"axis {qp.name}: equality rows are not supported (cl >= cu)")
+    S = 1.0 / norms
+    M = Ar * S[:, None]
+    G = exact_product(M, M.T)
+    G = np.triu(G) + np.triu(G, 1).T                 # exactly symmetric
+    np.fill_diagonal(G, 1.0)
+    Pinv_A = qp.A / h                                # A P^-1
+    theta_map = np.where(upper[:, None], qp.Mu, qp.Ml) + exact_product(Pinv_A, qp.Mq)
+    # theta = T p: x0 = (x0 - xs) + xs
+    n = qp.n
+    T = np.eye(2 * n + 1)
+    T[:n, n:2 * n] = np.eye(n)
+    E = S[:, None] * exact_product(theta_map, T)
+    shift = exact_product(Pinv_A, qp.cq[:, None])[:, 0]
+    el = np.where(lower, S * (qp.cl + shift), -np.inf)
+    eu = np.where(upper, S * (qp.cu + shift), np.inf)
+    g = -M[:, 0] / r[0]
+    f0 = exact_product(-qp.Mq[:1] / h[0], T)[0]
+    cold = np.where(qp.cu == 0, 1.0, 0.0) - np.where(qp.cl == 0, 1.0, 0.0)
+    return ActiveSetQp(n, G, M, E, el, eu, g, f0, float(-qp.cq[0] / h[0]), r, qp.Mq, qp.cq, S, cold, max_iter,
+                       tolerances)

@@ -1,0 +1,56 @@
+"""Emit the dual active-set QP solver (templates/qp/) into a generated tree: quad_qp.h (internal
+header), quad_qp.c (the algorithm, its tolerances in the build's real type) and quad_qp_data.c (every
+axis QP in least-distance form, codegen.active_set). Used by emit_linear when [qp] solver is
+"active_set"; the tree then needs none of OSQP's sources."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import AXES
+from .design import Design
+from .output import c_number
+
+FILES = ("quad_qp.h", "quad_qp.c", "quad_qp_data.c")
+
+
+def _numbers(a, real: str) -> list:
+    return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
+
+
+def _sparse(A: np.ndarray, name: str, real: str) -> dict:
+    """A matrix by rows, sparse: {name}row (offsets), {name}col, {name}val (one line a row), {name}nnz."""
+    if A.shape[1] > 256:
+        raise ValueError(f"{A.shape[1]} columns: the sparse rows index columns with one byte")
+    cols = [np.flatnonzero(row) for row in A]
+    rows = np.concatenate(([0], np.cumsum([len(c) for c in cols])))
+    return {f"{name}row": [str(v) for v in rows], f"{name}nnz": int(rows[-1]),
+            f"{name}col": [", ".join(str(j) for j in c) for c in cols if len(c)],
+            f"{name}val": [", ".join(_numbers(row[c], real)) for row, c in zip(A, cols) if len(c)]}
+
+
+def _axis_context(d: Design, a: str, real: str) -> dict:
+    q = d.axes[a].active_set
+    ecol = np.flatnonzero(np.any(q.E != 0, axis=0))      # the other parameters move no bound
+    return dict(**_sparse(q.G, "g", real), **_sparse(q.M, "m", real), name=a, ne=len(ecol), ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
+                G=[", ".join(_numbers(row, real)) for row in q.G],
+                E=[", ".join(_numbers(col, real)) for col in q.E[:, ecol].T],
+                el=_numbers(q.el, real), eu=_numbers(q.eu, real), g=_numbers(q.g, real), f0=_numbers(q.f0, real),
+                f0c=c_number(q.f0c, real), cold=[str(int(s)) for s in q.cold])
+
+
+def qp_context(d: Design, real: str) -> dict:
+    axes = [_axis_context(d, a, real) for a in AXES]
+    tol = d.config.active_set.tolerances[real]
+    return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),
+                max_nc=max(a["nc"] for a in axes), max_nt=max(a["nt"] for a in axes), primal_tol=c_number(tol.primal, real),
+                dual_tol=c_number(tol.dual, real), pivot_tol=c_number(tol.pivot, real),
+                inf=c_number(np.inf, real))
+
+
+def write_qp(d: Design, out: Path, real: str, env) -> None:
+    """Render the solver's files into the folder `out` with the jinja2 environment `env`."""
+    ctx = qp_context(d, real)
+    for name in FILES:
+        (out / name).write_text(env.get_template(f"qp/{name}.j2").render(**ctx))

@@ -1,0 +1,399 @@
+"""The numpy twin of the generated dual active-set QP solver (templates/qp/quad_qp.c.j2).
+
+The method (Goldfarb and Idnani's dual method in the form of DAQP, Arnström, Bemporad and Axehill
+2022) works on the least-distance problem of codegen.active_set: min 1/2 ||w||^2 s.t.
+dl <= M w <= du with unit rows, through the Gram matrix G = M M' only. It keeps a working set W of
+constraints held at one of their bounds (side +1: upper, -1: lower), signed multipliers lam on W
+(side * lam >= 0: dual feasible) and the factorization L D L' = G[W, W] (L unit lower triangular),
+updated when a constraint is added (one new row) and removed (a rank-one update of the rows after
+it). One iteration:
+
+- with the factorization of W: lam* = -(G[W, W])^-1 b[W]. If lam* is dual feasible it becomes the
+  iterate; the plan w = -M[W]' lam* then holds every constraint of W with equality, and the others'
+  values M w = -G[:, W] lam* say which is violated most. If one is violated by more than the primal
+  tolerance per unit of 1 + sum |lam*| (what those values are accurate to), it is added. If none is,
+  lam* takes one step of iterative refinement on the unit rows (the residual b[W] - M[W] w, solved
+  with the same factorization). If the plan still misses W's equations by more than the primal
+  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum |w_j|)) (the Gram matrix squares the
+  condition of M[W], so an ill-conditioned working set can
+  lose all its digits in float), lam and w come from a Householder QR of M[W]' from scratch, whose
+  accuracy goes with the condition itself; if even that misses them, the solve ends with
+  SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that of a
+  bound) are checked again on the unit rows, m_i' w, which does not lose the digits -G[:, W] lam*
+  loses to large multipliers: the plan is optimal if they hold to the primal tolerance, else the
+  most violated one is added. If lam* is not
+  dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
+  constraint leaves W.
+- a constraint whose new pivot is below the pivot tolerance (or with nz constraints in W already)
+  depends on W: then lam moves along the direction that keeps w and raises the dual objective
+  (the new multiplier grows, W's follow its combination) until one of W's multipliers reaches zero;
+  that one leaves and the new one enters. If none ever reaches zero, the dual is unbounded: the QP
+  is primal infeasible.
+
+Cycling, which exact arithmetic rules out and rounding does not: a constraint that left W at a
+zero step (its multiplier already zero) and is the next to enter at the same bound (it would have the
+same wrong-signed multiplier again), or an exchange of dependent
+constraints that undoes the previous one, would repeat forever; the solve ends with SOLVER_ERROR.
+
+Drift: W's constraints hold with equality at lam* in exact arithmetic; when a dual feasible lam*
+misses them by more than the primal tolerance per unit of 1 + sum |lam*| (rounding grows with the
+multipliers), the factorization has drifted and is rebuilt from scratch (one iteration); if a
+fresh one misses them too, the solve ends with SOLVER_ERROR. At the cap the iterate is dual, not primal, feasible: MAX_ITER, never
+applied. Warm start: the working set (signs per row) of the last plan, shifted by the caller; its
+multipliers start at zero. Ties go to the first index, as in the C.
+
+Every operation is done in the C's order with the C's real type, so in double precision the twin
+and the C take the same steps bit for bit, and in float (numpy float32) nearly so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from quadmpc.codegen import status as st
+from quadmpc.codegen.active_set import ActiveSetQp
+
+DTYPES = {"float": np.float32, "double": np.float64}
+
+
+@dataclass(frozen=True)
+class Solution:
+    """The result of one solve; nc constraints."""
+    status: int                 # codegen.status code
+    iterations: int
+    z0: float                   # first decision variable (meaningful when solved)
+    signs: np.ndarray           # (nc,) +1 / -1: in the working set at its upper / lower bound; 0: not
+    lam: np.ndarray             # (nc,) multipliers of the unit-row problem, signed, 0 off the working set
+    refactorizations: int
+
+
+class _Factor:
+    """The working set and L D L' = G[W, W] (the C's static workspace)."""
+
+    def __init__(self, G: np.ndarray, nz: int, pivot_tol):
+        self.G = G
+        self.nz = nz
+        self.pivot_tol = pivot_tol
+        self.L = np.zeros((nz, nz), dtype=G.dtype)
+        self.D = np.zeros(nz, dtype=G.dtype)
+        self.c = np.zeros(nz, dtype=G.dtype)     # combination of W a rejected constraint depends on
+        self.W, self.side, self.lam = [], [], []
+
+    def add(self, i: int, side: int, lam) -> bool:
+        """Append constraint i (its new row of L, its pivot); False, with self.c its combination of
+        W, when its pivot says it depends on W."""
+        G, L, D, W = self.G, self.L, self.D, self.W
+        k = len(W)
+        t = []
+        for q in range(k):
+            s = G[W[q], i]
+            for p in range(q):
+                s = s - L[q, p] * t[p]
+            t.append(s)
+        ell = [t[q] / D[q] for q in range(k)]
+        d = G[i, i]
+        for q in range(k):
+            d = d - t[q] * ell[q]
+        if k == self.nz or d <= self.pivot_tol:
+            c = self.c
+            for q in range(k - 1, -1, -1):
+                s = ell[q]
+                for p in range(q + 1, k):
+                    s = s - L[p, q] * c[p]
+                c[q] = s
+            return False
+        for q in range(k):
+            L[k, q] = ell[q]
+        D[k] = d
+        W.append(i)
+        self.side.append(side)
+        self.lam.append(lam)
+        return True
+
+    def remove(self, r: int) -> None:
+        """Drop position r of W: the rows after it take a rank-one update by D[r] L[r+1:, r], then
+        row and column r are deleted."""
+        L, D = self.L, self.D
+        k = len(self.W)
+        a = D[r]
+        w = [L[q, r] for q in range(r + 1, k)]
+        m = len(w)
+        for i in range(m):
+            row = r + 1 + i
+            p = w[i]
+            dn = D[row] + a * p * p
+            beta = p * a / dn
+            a = D[row] * a / dn
+            D[row] = dn
+            for j in range(i + 1, m):
+                rj = r + 1 + j
+                w[j] = w[j] - p * L[rj, row]
+                L[rj, row] = L[rj, row] + beta * w[j]
+        for q in range(r + 1, k):
+            for p in range(q):
+                if p < r:
+                    L[q - 1, p] = L[q, p]
+                elif p > r:
+                    L[q - 1, p - 1] = L[q, p]
+            D[q - 1] = D[q]
+        del self.W[r], self.side[r], self.lam[r]
+
+    def solve(self, b: list) -> list:
+        """lam* = -(L D L')^-1 b."""
+        L, D = self.L, self.D
+        k = len(b)
+        t = []
+        for q in range(k):
+            s = -b[q]
+            for p in range(q):
+                s = s - L[q, p] * t[p]
+            t.append(s)
+        for q in range(k):
+            t[q] = t[q] / D[q]
+        x = [0] * k
+        for q in range(k - 1, -1, -1):
+            s = t[q]
+            for p in range(q + 1, k):
+                s = s - L[p, q] * x[p]
+            x[q] = s
+        return x
+
+    def refactor(self) -> None:
+        """L D L' of W from scratch; a constraint that now looks dependent leaves W."""
+        old = list(zip(self.W, self.side, self.lam))
+        self.W, self.side, self.lam = [], [], []
+        for i, s, lam in old:
+            self.add(i, s, lam)
+
+
+def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, real: str = "double",
+          max_iter: int | None = None) -> Solution:
+    """Solve the axis QP at parameters theta (nt,), warm-started from the working set `warm` (nc,:
+    sign per row, e.g. the last Solution.signs shifted by MpcQp.shift; None: cold, from qp.cold), in the real
+    type of a build ("float" or "double"), capped at qp.max_iter iterations (or max_iter)."""
+    dt = DTYPES[real]
+    tol = qp.tolerances[real]
+    primal_tol, dual_tol = dt(tol.primal), dt(tol.dual)
+    ulps = dt(4) * np.finfo(dt).eps          # a row's value is known to a few ulps of its terms
+
+    def slack_tol(bound, w_size):
+        """The violation a row may keep at its bound: the primal tolerance and the ulps of the terms
+        of m_i' w - bound (|bound| and w_size = sum |w_j|, |m_i| = 1)."""
+        return primal_tol + ulps * (abs(bound) + w_size)
+
+    def misses(w):
+        w_size = dt(0)
+        for x in w:
+            w_size = w_size + abs(x)
+        return w_size, any(abs(e) > slack_tol(bq, w_size) for e, bq in zip(_residual(M, f.W, b, w), b))
+    cap = qp.max_iter if max_iter is None else max_iter
+    nc, nz = qp.nc, qp.nz
+    G, M = qp.G.astype(dt), qp.M.astype(dt)
+    E, el, eu = qp.E.astype(dt), qp.el.astype(dt), qp.eu.astype(dt)
+    theta = np.asarray(theta).astype(dt)
+    p = theta.copy()
+    p[:qp.n] = theta[:qp.n] - theta[qp.n:2 * qp.n]
+
+    c = np.zeros(nc, dtype=dt)
+    for j in range(qp.nt):
+        c = c + E[:, j] * p[j]
+    lo, hi = c + el, c + eu
+    f = _Factor(G, nz, dt(tol.pivot))
+    warm = qp.cold if warm is None else warm
+    for i in np.flatnonzero(warm):
+        side = 1 if warm[i] > 0 else -1
+        if np.isfinite(hi[i] if side > 0 else lo[i]):
+            f.add(int(i), side, dt(0))
+    fresh, refactorizations, it = True, 0, 0
+    pending, pending_side, pending_lam = -1, 0, dt(0)
+    zero_out, swap_in, swap_out = None, None, None   # (row, side) the last zero step and exchange removed / added
+    while True:
+        if it >= cap:
+            return _result(st.MAX_ITER, it, f, nc, dt, qp, p, refactorizations)
+        it += 1
+        k = len(f.W)
+        if pending >= 0:
+            # pending depends on W: move along p (w fixed) until a multiplier of W reaches zero
+            step = [-pending_side * f.c[q] for q in range(k)]
+            alpha, block = None, -1
+            for q in range(k):
+                if f.side[q] * step[q] < -dual_tol:
+                    a = -f.lam[q] / step[q]
+                    if alpha is None or a < alpha:
+                        alpha, block = a, q
+            if block < 0:
+                return _result(st.PRIMAL_INFEASIBLE, it, f, nc, dt, qp, p, refactorizations)
+            if (pending, pending_side) == swap_out and (f.W[block], f.side[block]) == swap_in:   # undoing the last exchange
+                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+            for q in range(k):
+                f.lam[q] = f.lam[q] + alpha * step[q]
+            pending_lam = pending_lam + alpha * pending_side
+            swap_out, zero_out = (f.W[block], f.side[block]), None
+            f.remove(block)
+            fresh = False
+            if f.add(pending, pending_side, pending_lam):
+                swap_in, pending = (pending, pending_side), -1
+            continue
+        b = [hi[i] if s > 0 else lo[i] for i, s in zip(f.W, f.side)]
+        lam_star = f.solve(b)
+        alpha, block = None, -1
+        for q in range(k):
+            if f.side[q] * lam_star[q] < -dual_tol:
+                a = f.lam[q] / (f.lam[q] - lam_star[q])
+                if alpha is None or a < alpha:
+                    alpha, block = a, q
+        if block >= 0:
+            for q in range(k):
+                f.lam[q] = f.lam[q] + alpha * (lam_star[q] - f.lam[q])
+            zero_out = (f.W[block], f.side[block]) if alpha == 0 else None
+            f.remove(block)
+            fresh = False
+            continue
+        f.lam = list(lam_star)
+        y = np.zeros(nc, dtype=dt)
+        for q in range(k):
+            y = y - f.lam[q] * G[f.W[q]]
+        drift, size = dt(0), dt(1)
+        for q in range(k):
+            drift = max(drift, abs(y[f.W[q]] - b[q]))
+            size = size + abs(f.lam[q])
+        if drift > primal_tol * size:
+            if fresh:
+                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+            f.refactor()
+            fresh, refactorizations = True, refactorizations + 1
+            continue
+        trust = primal_tol * size
+        i, side = _most_violated(y, lo, hi, f.W, trust)
+        if i < 0:
+            # rows these values cannot vouch for (within 2 trust of a bound) are checked on the unit rows
+            inw = set(f.W)
+            near = [r for r in range(nc) if r not in inw and (hi[r] - y[r] < trust + trust or y[r] - lo[r] < trust + trust)]
+            w = _plan(f, M, nz, dt)
+            delta = f.solve(_residual(M, f.W, b, w))
+            f.lam = [f.lam[q] + delta[q] for q in range(k)]
+            w = _plan(f, M, nz, dt)
+            w_size, missed = misses(w)
+            if missed:
+                f.lam, w = _qr_solve(M[f.W], b, dt)
+                w_size, missed = misses(w)
+                if missed:
+                    return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+            best = dt(0)
+            for r in near:
+                v = dt(0)
+                row = M[r]
+                for j in range(nz):
+                    v = v + row[j] * w[j]
+                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], w_size):
+                    best, i, side = v - hi[r], r, 1
+                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], w_size):
+                    best, i, side = lo[r] - v, r, -1
+            if i < 0:
+                return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations)
+        if (i, side) == zero_out:   # back in at once, at the same bound, after leaving at a zero step
+            return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+        fresh, zero_out = False, None
+        if not f.add(i, side, dt(0)):
+            pending, pending_side, pending_lam = i, side, dt(0)
+
+
+def _most_violated(y, lo, hi, W: list, tol) -> tuple[int, int]:
+    """(row, side) of the constraint outside W that the values y (nc,) violate most, by more than
+    tol; (-1, 0) if none. Sides: +1 upper, -1 lower; ties to the first row, upper before lower."""
+    up, low = y - hi, lo - y
+    up[W] = -np.inf
+    low[W] = -np.inf
+    both = np.column_stack((up, low)).ravel()
+    j = int(np.argmax(both))
+    return (j // 2, 1 if j % 2 == 0 else -1) if both[j] > tol else (-1, 0)
+
+
+def _residual(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
+    """b[q] - m_{W[q]}' w, q in W: how far the plan misses W's equations."""
+    out = []
+    for q, i in enumerate(W):
+        s = b[q]
+        row = M[i]
+        for j in range(len(w)):
+            s = s - row[j] * w[j]
+        out.append(s)
+    return out
+
+
+def _qr_solve(MW: np.ndarray, b: list, dt) -> tuple[list, np.ndarray]:
+    """(lam, w) of the working set's equations M[W] w = b, w = -M[W]' lam, by the Householder QR of
+    M[W]' = Q R (k columns, from scratch): R' u = b, w = Q [u; 0], R lam = -u. Its accuracy goes
+    with the condition of M[W], where the Gram factor's goes with its square."""
+    k, nz = MW.shape
+    A = [MW[q].copy() for q in range(k)]          # column q of M[W]'
+    vtv, rdiag = [], []
+    for j in range(k):
+        v = A[j]
+        norm2 = dt(0)
+        for i in range(j, nz):
+            norm2 = norm2 + v[i] * v[i]
+        alpha = np.sqrt(norm2)
+        if v[j] > 0:
+            alpha = -alpha
+        v[j] = v[j] - alpha
+        t = dt(0)
+        for i in range(j, nz):
+            t = t + v[i] * v[i]
+        for q in range(j + 1, k):
+            c = A[q]
+            s = dt(0)
+            for i in range(j, nz):
+                s = s + v[i] * c[i]
+            s = (s + s) / t
+            for i in range(j, nz):
+                c[i] = c[i] - s * v[i]
+        vtv.append(t)
+        rdiag.append(alpha)
+    u = []
+    for q in range(k):
+        s = b[q]
+        for j in range(q):
+            s = s - A[q][j] * u[j]
+        u.append(s / rdiag[q])
+    w = np.zeros(nz, dtype=dt)
+    for q in range(k):
+        w[q] = u[q]
+    for j in range(k - 1, -1, -1):
+        v = A[j]
+        s = dt(0)
+        for i in range(j, nz):
+            s = s + v[i] * w[i]
+        s = (s + s) / vtv[j]
+        for i in range(j, nz):
+            w[i] = w[i] - s * v[i]
+    lam = [dt(0)] * k
+    for q in range(k - 1, -1, -1):
+        s = u[q]
+        for j in range(q + 1, k):
+            s = s - A[j][q] * lam[j]
+        lam[q] = s / rdiag[q]
+    return [-x for x in lam], w
+
+
+def _plan(f: _Factor, M: np.ndarray, nz: int, dt) -> np.ndarray:
+    """w = -M[W]' lam (nz,)."""
+    w = np.zeros(nz, dtype=dt)
+    for q in range(len(f.W)):
+        w = w - f.lam[q] * M[f.W[q]]
+    return w
+
+
+def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, p: np.ndarray,
+            refactorizations: int) -> Solution:
+    signs = np.zeros(nc)
+    lam = np.zeros(nc)
+    z0 = dt(qp.f0c)
+    f0, g = qp.f0.astype(dt), qp.g.astype(dt)
+    for j in range(qp.nt):
+        z0 = z0 + f0[j] * p[j]
+    for q, i in enumerate(f.W):
+        signs[i] = f.side[q]
+        lam[i] = f.lam[q]
+        z0 = z0 + f.lam[q] * g[i]
+    return Solution(status, it, float(z0), signs, lam, refactorizations)

@@ -1,0 +1,285 @@
+"""The dual active-set QP solver (issue 12): its config, its least-distance data, the generated C
+against its numpy twin (bit for bit in double and in float), both against DAQP (the exactness
+oracle, primal_tol 1e-10) on random feasible parameters of every axis (the default QPs: soft state
+constraints, so a diagonal Hessian, a linear term and slack variables; and the hard form), its caps
+and the fallback, the generated tree.
+
+The full 10^5 samples per axis run in `quadmpc bench --parts qp` (results/bench_qp_samples.json);
+here SAMPLES per axis keep the suite fast.
+"""
+import shutil
+import subprocess
+from dataclasses import replace
+
+import daqp
+import numpy as np
+import pytest
+from quadmpc.codegen import status as st
+from quadmpc.codegen.active_set import active_set_qp
+from quadmpc.codegen.config import AXES, ConfigError, load_config
+from quadmpc.codegen.design import design
+from quadmpc.codegen.emit_linear import generate
+from quadmpc.firmware_sim.bench import qp as bench_qp
+from quadmpc.firmware_sim.bench.qp_samples import FeasibleSampler
+from quadmpc.firmware_sim.host.linear import CController, generated_dir
+from quadmpc.firmware_sim.host.qp import ActiveSetC
+from quadmpc.firmware_sim.reference import active_set as twin
+from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback, merge_and_clip
+
+SAMPLES = 2000
+# Measured on 1e5 samples per axis (results/bench_qp_samples.json, the soft-constrained default):
+# the double build's plan within 4.4e-10 of DAQP's (x; 1e-11 and below elsewhere), 11 of 1e5 x solves
+# end with SOLVER_ERROR; the float build's error p95 8e-4 on x/y (the soft rows' slack columns are
+# scaled by 1/sqrt(l2) = 1/775, and a violation its tolerance lets through moves the plan that much),
+# 2.6e-6 on z and 5.7e-7 on yaw, its largest 7e-2 / 3e-5 / 1.4e-4; 0.5% of the float x/y solves fail
+# (fallback). The bounds below leave a factor of 2-3.
+DOUBLE_TOL = 1e-9
+FLOAT_P95 = {"x": 2e-3, "y": 2e-3, "z": 1e-5, "yaw": 2e-6}
+FLOAT_MAX = {"x": 0.2, "y": 0.2, "z": 1e-4, "yaw": 5e-4}
+FLOAT_SOLVED = {"x": 0.99, "y": 0.99, "z": 0.999, "yaw": 0.999}
+
+
+@pytest.fixture(scope="module")
+def uncapped():
+    """The active-set design with its caps lifted (the iteration counts are the solver's own)."""
+    return design(bench_qp.uncapped_config())
+
+
+@pytest.fixture(scope="module")
+def builds(uncapped):
+    return {real: ActiveSetC(generated_dir(uncapped.config, real)) for real in ("double", "float")}
+
+
+@pytest.fixture(scope="module")
+def samples(uncapped):
+    """{axis: (sampler, theta, exact)}: SAMPLES feasible parameters per axis and DAQP's optimum."""
+    out = {}
+    for a in AXES:
+        s = FeasibleSampler(uncapped, a, seed=7)
+        theta, ex, _ = s.sample(SAMPLES)
+        out[a] = (s, theta, ex)
+    return out
+
+
+def test_config_selects_and_validates_the_solver():
+    assert load_config().qp_solver == "osqp"
+    c = load_config(overrides={"qp": {"solver": "active_set"}, "active_set": {"max_iter": {"z": 7}}})
+    assert c.qp_solver == "active_set" and c.active_set.max_iter["z"] == 7
+    for over, words in [({"qp": {"solver": "daqp"}}, ["qp.solver", "'active_set'"]),
+                        ({"active_set": {"max_iter": {"x": 0}}}, ["active_set.max_iter.x", "[1, 10000]"]),
+                        ({"active_set": {"max_iter": {"w": 3}}}, ["active_set.max_iter.w", "allowed"]),
+                        ({"active_set": {"float": {"primal": 0.0}}}, ["active_set.float.primal", "(0.0, 0.01]"])]:
+        with pytest.raises(ConfigError) as err:
+            load_config(overrides=over)
+        assert all(w in str(err.value) for w in words), str(err.value)
+
+
+def daqp_optimum(qp, theta: np.ndarray):
+    q, l, u = qp.vectors(theta[:qp.n], theta[qp.n:2 * qp.n], theta[-1])
+    z, _, flag, _ = daqp.solve(np.array(qp.P), q, qp.A, np.minimum(u, 1e30), np.maximum(l, -1e30),
+                               np.zeros(qp.nc, dtype=np.int32), primal_tol=1e-10)
+    return z, flag
+
+
+def test_least_distance_form_refuses_what_it_cannot_take(default_design):
+    qp = default_design.axes["x"].qp
+    with pytest.raises(ValueError, match="diagonal"):
+        active_set_qp(replace(qp, P=np.eye(qp.nz) + 0.1), 10, {})
+    cl = qp.cl.copy()
+    cl[0] = qp.cu[0]
+    with pytest.raises(ValueError, match="equality"):
+        active_set_qp(replace(qp, cl=cl), 10, {})
+    Mu = qp.Mu.copy()
+    Mu[0, 0] += 1.0
+    with pytest.raises(ValueError, match="different maps"):
+        active_set_qp(replace(qp, Mu=Mu), 10, {})
+
+
+def test_cold_working_set_is_the_hover_plans(default_design):
+    """Soft state constraints (the default): every slack sits at its bound 0 at hover, the rest is
+    free; hard constraints: nothing binds at hover."""
+    aq, qp = default_design.axes["x"].active_set, default_design.axes["x"].qp
+    slack = qp.rows["slack"]
+    assert (aq.cold[slack.start:slack.stop] == -1).all() and not np.delete(aq.cold, range(slack.start, slack.stop)).any()
+    hard = design(load_config(overrides={"soft_constraints": {"enabled": False}}))
+    assert not hard.axes["x"].active_set.cold.any()
+
+
+@pytest.mark.parametrize("axis", AXES)
+def test_double_build_is_exact_on_random_feasible_parameters(builds, samples, uncapped, axis):
+    """Every sampled QP solved cold by the C double build: the plan within 1e-9 of DAQP's, and the
+    same active set wherever the exact solution is not degenerate."""
+    _, theta, ex = samples[axis]
+    aq = uncapped.axes[axis].active_set
+    r = builds["double"].solve(axis, theta)
+    ok = r["status"] == st.SOLVED
+    assert ok.mean() >= 0.999
+    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z)[ok].max() <= DOUBLE_TOL
+    assert np.abs(r["z0"] - ex.z[:, 0])[ok].max() <= DOUBLE_TOL
+    signs, clear = bench_qp.exact_active_set(aq, theta, ex.z)
+    clear &= ok
+    assert clear.mean() > 0.9
+    assert (r["set"][clear] == signs[clear]).all(axis=1).mean() >= 0.999
+
+
+@pytest.mark.parametrize("axis", AXES)
+def test_warm_starts_are_exact_too(builds, samples, uncapped, axis):
+    """From the shifted working set of the QP one step earlier (the nominal successor) and of an
+    unrelated sample (a reference jump): still DAQP's optimum to 1e-9."""
+    sampler, theta, ex = samples[axis]
+    aq, qp = uncapped.axes[axis].active_set, uncapped.axes[axis].qp
+    c = builds["double"]
+    cold = c.solve(axis, theta)
+    warm = np.array([qp.shift(np.zeros(qp.nz), s)[1] for s in cold["set"]])
+    nxt = sampler.successors(theta, ex)
+    ex1 = sampler.oracle.exact(nxt)
+    ok = ex1.flag == 1
+    assert ok.mean() > 0.9            # the successor of a plan on the boundary may round outside
+    r = c.solve(axis, nxt[ok], warm[ok])
+    solved = r["status"] == st.SOLVED
+    assert solved.mean() >= 0.999
+    assert np.abs(bench_qp.plans(aq, nxt[ok], r["lam"]) - ex1.z[ok])[solved].max() <= DOUBLE_TOL
+    r = c.solve(axis, theta, np.roll(warm, 1, axis=0))
+    solved = r["status"] == st.SOLVED
+    assert solved.mean() >= 0.999
+    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z)[solved].max() <= DOUBLE_TOL
+
+
+@pytest.mark.parametrize("axis", AXES)
+def test_float_build_stays_close(builds, samples, uncapped, axis):
+    _, theta, ex = samples[axis]
+    r = builds["float"].solve(axis, theta)
+    ok = r["status"] == st.SOLVED
+    assert ok.mean() >= FLOAT_SOLVED[axis]
+    err = np.abs(bench_qp.plans(uncapped.axes[axis].active_set, theta, r["lam"]) - ex.z).max(axis=1)[ok]
+    assert np.percentile(err, 95) <= FLOAT_P95[axis] and err.max() <= FLOAT_MAX[axis]
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("axis", AXES)
+def test_c_and_twin_take_the_same_steps(builds, samples, uncapped, axis, real):
+    """The numpy twin in the build's real type: the same statuses, iterations, working sets and
+    first input as the C, bit for bit, cold and warm (a sample of 200; 30 of the soft x/y QPs, whose
+    cold starts run to 200 iterations of the Python loops)."""
+    _, theta, _ = samples[axis]
+    aq, qp = uncapped.axes[axis].active_set, uncapped.axes[axis].qp
+    theta = theta[:30 if axis in ("x", "y") else 200]
+    cold = builds[real].solve(axis, theta)
+    warm = np.roll([qp.shift(np.zeros(qp.nz), s)[1] for s in cold["set"]], 1, axis=0)
+    for w, r in ((None, cold), (warm, builds[real].solve(axis, theta, warm))):
+        for i, t in enumerate(theta):
+            sol = twin.solve(aq, t, None if w is None else w[i], real=real)
+            assert (sol.status, sol.iterations) == (r["status"][i], r["iterations"][i])
+            assert (sol.signs == r["set"][i]).all() and sol.z0 == r["z0"][i]
+
+
+def test_iteration_counts_stay_below_the_caps(builds, samples, uncapped):
+    """Cold and warm from the previous step's plan (the nominal successor): the double build's
+    counts below the configured caps, which the 1e5 samples of the benchmark set with a margin
+    (configs/default.toml); the float build's too wherever it solves (rounding can make it cycle,
+    and the cap then ends the solve)."""
+    caps = load_config().active_set.max_iter
+    for a in AXES:
+        sampler, theta, ex = samples[a]
+        qp = uncapped.axes[a].qp
+        for real, c in builds.items():
+            cold = c.solve(a, theta)
+            warm = np.array([qp.shift(np.zeros(qp.nz), s)[1] for s in cold["set"]])
+            nxt = c.solve(a, sampler.successors(theta, ex), warm)
+            for r in (cold, nxt):
+                assert r["iterations"][r["status"] == st.SOLVED].max() < caps[a], (a, real)
+
+
+def test_hard_form_is_exact_too():
+    """With hard state constraints (soft_constraints.enabled = false: 20 variables, the identity
+    Hessian, no linear term) the C double build gives DAQP's optimum to 1e-9 on x, cold and warm."""
+    cfg = bench_qp.active_set_config({"soft_constraints": {"enabled": False},
+                                      "active_set": {"max_iter": {a: 10000 for a in AXES}}})
+    d = design(cfg)
+    c = ActiveSetC(generated_dir(cfg, "double"))
+    sampler = FeasibleSampler(d, "x", seed=3)
+    theta, ex, _ = sampler.sample(500)
+    aq, qp = d.axes["x"].active_set, d.axes["x"].qp
+    assert qp.nz == 20 and (np.diag(qp.P) == 1).all() and not qp.cq.any()
+    r = c.solve("x", theta)
+    assert (r["status"] == st.SOLVED).all()
+    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max() <= DOUBLE_TOL
+    warm = np.roll([qp.shift(np.zeros(qp.nz), s)[1] for s in r["set"]], 1, axis=0)
+    r = c.solve("x", theta, warm)
+    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max() <= DOUBLE_TOL
+
+
+def test_refactorization_path_agrees(uncapped, samples, tmp_path):
+    """A primal tolerance no factorization meets (1e-30) sends every solve down the drift path:
+    refactor from scratch, then SOLVER_ERROR; the C and the twin take it identically."""
+    cfg = bench_qp.active_set_config({"active_set": {"double": {"primal": 1e-30},
+                                                     "max_iter": {a: 10000 for a in AXES}}})
+    d = design(cfg)
+    c = ActiveSetC(generated_dir(cfg, "double"))
+    _, theta, _ = samples["x"]
+    r = c.solve("x", theta[:50])
+    assert (r["status"] == st.SOLVER_ERROR).any()
+    refactored = 0
+    for i, t in enumerate(theta[:50]):
+        sol = twin.solve(d.axes["x"].active_set, t)
+        assert (sol.status, sol.iterations) == (r["status"][i], r["iterations"][i])
+        refactored += sol.refactorizations
+    assert refactored > 0
+
+
+def test_every_axis_at_its_cap_falls_back(default_design):
+    """Caps of 1 and a step that needs more on every axis (1.5 m away in x, y and z, 1 rad in yaw):
+    every axis reports MAX_ITER after exactly one iteration and applies the fallback, the saturated
+    LQR law on the governed error: the C float build and the twin give the same rotor commands."""
+    cfg = bench_qp.active_set_config({"active_set": {"max_iter": {a: 1 for a in AXES}}})
+    d = design(cfg)
+    c = CController(generated_dir(cfg, "float"))
+    py = ReferenceController(d)
+    x, ref = np.zeros(12), np.array([1.5, -1.5, 1.5, 1.0])
+    rc, rp = c.step(x, ref), py.step(x, ref)
+    assert list(rc.status) == list(rp.status) == [st.MAX_ITER] * 4
+    assert list(rc.iterations) == [1] * 4
+    v = []
+    for a in AXES:
+        ax = d.axes[a]
+        xs, us, _ = ax.target(ref[ax.ref_index], 0.0)
+        v.append(fallback(d, ax, x[list(ax.sub.index)], xs, us))
+    u = merge_and_clip(d.patterns, d.us, np.array(v), d.config.plant.u_min, d.config.plant.u_max)
+    assert np.abs(rc.u - u).max() <= 1e-6 and np.abs(rp.u - u).max() <= 1e-12
+    assert np.abs(np.array(v)).min() > 0.01       # every axis commands a move: the fallback is live
+
+
+@pytest.fixture(scope="module")
+def as_trees(tmp_path_factory):
+    base = tmp_path_factory.mktemp("as")
+    cfg = bench_qp.active_set_config()
+    return {"a": (base / "a", generate(cfg, base / "a")), "b": (base / "b", generate(cfg, base / "b")),
+            "double": (base / "d", generate(cfg, base / "d", "double"))}
+
+
+def test_generated_tree_needs_no_osqp_and_is_deterministic(as_trees):
+    (a, ma), (b, mb) = as_trees["a"], as_trees["b"]
+    assert not (a / "osqp").exists() and ma == mb
+    assert {"quad_qp.h", "quad_qp.c", "quad_qp_data.c"} <= set(ma["files"])
+    assert "osqp" not in ma and ma["active_set"]["x"]["max_iter"] == load_config().active_set.max_iter["x"]
+    for rel in ma["files"]:
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    text = "".join((a / f).read_text() for f in ("quad_mpc.c", "quad_mpc.h", "Makefile"))
+    assert "osqp" not in text.lower()
+
+
+@pytest.mark.parametrize("which", ["a", "double"])
+def test_generated_c_compiles_clean_and_uses_no_heap(as_trees, which, tmp_path):
+    folder, _ = as_trees[which]
+    for src in ("quad_mpc.c", "quad_qp.c", "quad_qp_data.c"):
+        subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wshadow", "-pedantic",
+                        *(["-Wdouble-promotion"] if which == "a" else []), "-O2", f"-I{folder}", "-c",
+                        str(folder / src), "-o", str(tmp_path / (src + ".o"))], check=True)
+    copy = tmp_path / "drop_in"
+    shutil.copytree(folder, copy)
+    subprocess.run(["make", "-s", "-C", str(copy)], check=True, capture_output=True)
+    subprocess.run(["ld", "-r", "--whole-archive", str(copy / "build" / "libquad_mpc.a"), "-o", str(tmp_path / "all.o")],
+                   check=True)
+    undefined = subprocess.run(["nm", "-u", str(tmp_path / "all.o")], check=True, capture_output=True, text=True).stdout
+    assert {line.split()[-1] for line in undefined.splitlines() if line.strip()} <= {
+        "memset", "memcpy", "fmodf", "fmod", "fabsf", "fabs", "sqrtf", "sqrt"}

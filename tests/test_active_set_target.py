@@ -1,0 +1,54 @@
+"""The linear MPC with the dual active-set solver on the Cortex-M4F target (issue 12, point 5): what
+`quadmpc target --parts linear_active_set` writes to results/target.json, against its targets.
+Instruction counts are repeatable, so they are asserted."""
+import subprocess
+
+import pytest
+from quadmpc.codegen.config import load_config
+from quadmpc.firmware_sim.bench.qp import active_set_config
+from quadmpc.firmware_sim.host.linear import generated_dir
+from quadmpc.firmware_sim.target import build, measure
+from quadmpc.firmware_sim.target import toolchain as tools
+
+pytestmark = pytest.mark.target
+
+RAM_TARGET = 32 * 1024          # bytes: .data + .bss + measured stack (issue 12)
+MEDIAN_TARGET = 100_000         # instructions per step at the median (issue 12; measured 78 k; the goal: 60 k)
+
+
+@pytest.fixture(scope="module")
+def result():
+    tools.ensure_toolchain()
+    return measure.measure_linear_active_set()
+
+
+def test_build_is_clean_and_needs_only_float_libm():
+    tools.ensure_toolchain()
+    fw = build.build_firmware(generated_dir(active_set_config(), "float"))
+    assert fw.warnings == ""
+    out = subprocess.run([tools.NM, "-u", str(fw.library)], capture_output=True, text=True, check=True).stdout
+    external = {line.split()[-1] for line in out.splitlines() if line.strip() and ":" not in line}
+    external -= {f"quad_qp_{a}" for a in ("x", "y", "z", "yaw")} | {"quad_qp_solve"}   # its own objects
+    assert external <= {"fmodf", "sqrtf", "memset", "memcpy"}, external
+
+
+def test_steps_fit_the_targets(result):
+    """Every step of P1, R1 and T1: median within 100 k instructions, max within the [target]
+    budget, the PIL bit-identical to the host float build."""
+    budget = load_config("flight").target.budget_instructions
+    ins = result["instructions_per_step"]
+    assert ins["steps"] > 800
+    assert ins["median"] <= MEDIAN_TARGET and ins["max"] <= budget
+    p = result["parity_vs_host_float"]
+    assert p["max_abs_du"] == 0.0 and p["steps_with_other_status"] == 0 and p["steps_with_other_iterations"] == 0
+
+
+def test_every_axis_at_its_cap_fits_the_budget(result):
+    """configs/flight.toml's caps: a step posing every axis its hardest sampled QP runs x, y and z to
+    their caps (measured), yaw finishes below its cap and is extended to it; within the budget, and
+    the controller's RAM within 32 kB."""
+    cfg = load_config("flight")
+    assert result["caps"] == cfg.active_set.max_iter
+    assert result["measured_at_cap"] == {"x": True, "y": True, "z": True, "yaw": False}
+    assert result["every_axis_at_cap"] <= cfg.target.budget_instructions
+    assert result["ram_bytes"] <= RAM_TARGET
