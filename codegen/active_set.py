@@ -36,6 +36,9 @@ class ActiveSetQp:
     """The least-distance form of one axis QP; nz variables, nc constraints, nt = 2 n + 1
     parameters."""
     n: int                 # states: theta = [x0 (n), xs (n), us], p = [x0 - xs, xs, us]
+    nz: int                # decision variables
+    nc: int                # constraint rows
+    nt: int                # parameters, 2 n + 1
     G: np.ndarray          # (nc, nc) Gram matrix of the unit rows, symmetric, unit diagonal
     M: np.ndarray          # (nc, nz) the unit rows
     E: np.ndarray          # (nc, nt) dl = E p + el, du = E p + eu
@@ -52,18 +55,6 @@ class ActiveSetQp:
                            # holds at hover (theta = 0) with z = 0, the hover plan of a prestabilized QP
     max_iter: int          # iteration cap per solve ([active_set.max_iter])
     tolerances: dict       # "float" / "double" -> config.ActiveSetTolerances
-
-    @property
-    def nz(self) -> int:
-        return self.M.shape[1]
-
-    @property
-    def nc(self) -> int:
-        return self.M.shape[0]
-
-    @property
-    def nt(self) -> int:
-        return self.E.shape[1]
 
     def deviation(self, theta: np.ndarray) -> np.ndarray:
         """p = [x0 - xs, xs, us] of theta = [x0, xs, us] (nt,)."""
@@ -128,5 +119,5 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     g = -M[:, 0] / r[0]
     f0 = exact_product(-qp.Mq[:1] / h[0], T)[0]
     cold = np.where(qp.cu == 0, 1.0, 0.0) - np.where(qp.cl == 0, 1.0, 0.0)
-    return ActiveSetQp(n, G, M, E, el, eu, g, f0, float(-qp.cq[0] / h[0]), r, qp.Mq, qp.cq, S, cold, max_iter,
-                       tolerances)
+    return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, g, f0, float(-qp.cq[0] / h[0]), r, qp.Mq,
+                       qp.cq, S, cold, max_iter, tolerances)

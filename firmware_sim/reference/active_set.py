@@ -95,12 +95,7 @@ class _Factor:
         for q in range(k):
             d = d - t[q] * ell[q]
         if k == self.nz or d <= self.pivot_tol:
-            c = self.c
-            for q in range(k - 1, -1, -1):
-                s = ell[q]
-                for p in range(q + 1, k):
-                    s = s - L[p, q] * c[p]
-                c[q] = s
+            self.backward(ell, self.c)
             return False
         for q in range(k):
             L[k, q] = ell[q]
@@ -151,12 +146,17 @@ class _Factor:
         for q in range(k):
             t[q] = t[q] / D[q]
         x = [0] * k
-        for q in range(k - 1, -1, -1):
-            s = t[q]
-            for p in range(q + 1, k):
-                s = s - L[p, q] * x[p]
-            x[q] = s
+        self.backward(t, x)
         return x
+
+    def backward(self, y: list, out) -> None:
+        """out[:k] = L'^-1 y, k = len(y): the back substitution of add's dependency and of solve."""
+        L, k = self.L, len(y)
+        for q in range(k - 1, -1, -1):
+            s = y[q]
+            for p in range(q + 1, k):
+                s = s - L[p, q] * out[p]
+            out[q] = s
 
     def refactor(self) -> None:
         """L D L' of W from scratch; a constraint that now looks dependent leaves W."""
