@@ -1,0 +1,45 @@
+"""SPEC §7 acceptance at small counts: the linear C of the campaigns' profile (configs/flight.toml,
+the active-set solver) holds up at the nominal level and does not diverge at the stress levels.
+
+The full counts (1000 runs each) are `make campaign`; these fly the first runs of the same built-in
+campaign files, so each run here is the run of that index there. The measured rate over the full
+campaigns is about 99 % (README, "Does it hold up?"): the first runs flown here all hold up, and
+the OSQP default config, flown on the same runs, loses 59 of the first 100 T1 runs to unsolved
+QPs.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
+
+NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}
+# Not here: t1_noise10x_c and t1_rate_noise_c, where runs do diverge (README, "Does it hold up?")
+STRESS = ("t1_delay_c", "t1_gust_c", "t1_rotor80_c", "t1_glitch5_c", "t1_glitch20_c", "t1_glitch60_c")
+
+
+def records(name: str, n: int) -> list[dict]:
+    c = first_runs(load_campaign(name), n)
+    return [fly_record(c, i) for i in range(n)]
+
+
+@pytest.mark.parametrize("name", sorted(NOMINAL))
+def test_nominal_noise_and_dispersions_hold_up(name):
+    # holds up (SPEC §7): finite, rotors in [0, 1.5], tilt <= 0.045 rad, final error <= 0.1 m,
+    # unsolved <= 0.1 %; the active set solves every axis QP of these runs (measured: 0 unsolved)
+    for r in records(name, NOMINAL[name]):
+        m = r["metrics"]
+        assert r["success"], (r["index"], r["why"])
+        assert m["finite"] and m["unsolved_fraction"] == 0 and m["fallback_count"] == 0, r["index"]
+
+
+@pytest.mark.parametrize("name", STRESS)
+def test_no_stress_run_diverges(name):
+    # SPEC §7 stress: every run ends within 1 m of its reference, nothing is NaN (measured over the
+    # first 40 runs of each: final error p99 0.09-0.16 m)
+    for r in records(name, 5):
+        m = r["metrics"]
+        assert m["finite"], r["index"]
+        assert run_final_error(m) < 1.0 and math.isfinite(run_final_error(m)), (r["index"], run_final_error(m))
