@@ -111,6 +111,7 @@ def render_context(d: Design, real: str) -> dict:
         max_nz=max(a["nz"] for a in axes), max_nc=max(a["nc"] for a in axes),
         us_hover=c_number(d.us, real), delay_steps=d.delay_steps,
         fallback_max_error=c_number(cfg.limits.fallback_max_error, real),
+        input_box_slack=c_number(st.INPUT_BOX_SLACK, real),
         patterns=[_numbers(row, real) for row in d.patterns],
         axes=axes,
     )

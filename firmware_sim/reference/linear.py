@@ -178,7 +178,7 @@ class ReferenceController:
             status = OSQP_STATUS.get(res.info.status_val, st.SOLVER_ERROR)
         if status == st.SOLVED:
             v = ax.qp.first_input(theta, z)
-            if math.isfinite(v):
+            if math.isfinite(v) and st.within_input_box(v, ax.input_lo, ax.input_hi):
                 self.last_v[a] = v
                 self.plan[a] = (z.copy(), y.copy())
                 self.plan_age[a] = 0
