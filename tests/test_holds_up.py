@@ -3,9 +3,8 @@ the active-set solver) holds up at the nominal level and does not diverge at the
 
 The full counts (1000 runs each) are `make campaign`; these fly the first runs of the same built-in
 campaign files, so each run here is the run of that index there. The measured rate over the full
-campaigns is about 99 % (README, "Does it hold up?"): the first runs flown here all hold up, and
-the OSQP default config, flown on the same runs, loses 59 of the first 100 T1 runs to unsolved
-QPs.
+campaigns is about 99 % (README, "Does it hold up?"): the first runs flown here all hold up; the
+OSQP default, which leaves QPs unsolved under the nominal noise, does not.
 """
 from __future__ import annotations
 
