@@ -239,6 +239,26 @@ def test_pil_matches_the_host_float_build(lockstep_runs, name):
     assert (run["iterations_pil"] == run["iterations_host"]).all()
 
 
+def test_pil_reports_glitches_and_axis_inputs_like_the_host(firmware, gen_dir):
+    """The target's step reports what the host build's does beyond the commands: the axis inputs v
+    before the merge (bit for bit) and the glitches it rejected. Hovering, one sample of z off by
+    +5 m (about 10 times the z gate) is rejected once, on both."""
+    host = CController(gen_dir)
+    glitches = {"host": 0, "pil": 0}
+    with qemu.PILController(firmware) as target:
+        for ctl in (host, target):
+            ctl.reset()
+        for k in range(16):
+            x = np.zeros(12)
+            x[IDX["pz"]] = 5.0 if k == 10 else 0.0
+            rh, rp = host.step(x, np.zeros(4)), target.step(x, np.zeros(4))
+            assert rp.glitches_rejected == rh.glitches_rejected, k
+            assert np.abs(rp.v - rh.v).max() == 0.0, k
+            glitches["host"] += rh.glitches_rejected
+            glitches["pil"] += rp.glitches_rejected
+    assert glitches == {"host": 1, "pil": 1}
+
+
 def test_instruction_counts_agree_with_systick(toolchain, gen_dir, default_design):
     """On P1 the plugin's count per step (profiling image) splits into the four axes plus the
     merge and observer, and agrees with the SysTick ticks at 168 MHz under -icount shift=0 (one

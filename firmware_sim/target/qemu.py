@@ -21,7 +21,7 @@ from quadmpc.firmware_sim.target.toolchain import MACHINE, QEMU, ensure_toolchai
 
 # Protocol of firmware.c: little-endian 32-bit words, the first the command.
 CMD_INIT, CMD_ESTIMATOR, CMD_STEP, CMD_STACK, CMD_QUIT = 1, 2, 3, 4, 5
-STEP_REPLY = struct.Struct("<I4f4i4ifI")
+STEP_REPLY = struct.Struct("<I4f4i4ifi4fI")      # firmware.c: CMD_STEP's reply
 PROFILE_MARKS = 10                  # per step: before, 4 axes x (before, after), after
 
 
@@ -145,11 +145,12 @@ class PILController:
         values = np.concatenate((np.asarray(x, dtype=np.float32), np.asarray(ref, dtype=np.float32)))
         reply = STEP_REPLY.unpack(self._request(struct.pack("<I16f", CMD_STEP, *values.tolist()),
                                                 STEP_REPLY.size))
-        u, status, iterations, d_hat, self.systick = reply[1:5], reply[5:9], reply[9:13], reply[13], reply[14]
+        u, status, iterations, d_hat, glitches, v, self.systick = (reply[1:5], reply[5:9], reply[9:13], reply[13],
+                                                                   reply[14], np.array(reply[15:19]), reply[19])
         if self.firmware.controller != "linear":   # codes {status, fallback, linear}, counts {iterations}
             self.info = dict(status=status[0], fallback=status[1], iterations=iterations[0], kkt=d_hat,
                              linear_in_control=bool(status[2]))
-            status, iterations, d_hat = (status[0],) * 4, (iterations[0],) * 4, 0.0
+            status, iterations, d_hat, v = (status[0],) * 4, (iterations[0],) * 4, 0.0, None
         time_us = None
         if self._marks is not None:
             marks = [int(self._marks.readline()) for _ in range(PROFILE_MARKS if self.firmware.profiling else 2)]
@@ -158,7 +159,8 @@ class PILController:
                 self.axis_instructions = [marks[2 + 2 * a] - marks[1 + 2 * a] for a in range(4)]
             time_us = self.instructions / self.cpu_hz * 1e6
         return StepResult(np.array(u, dtype=float), np.array(status, dtype=int),
-                          np.array(iterations, dtype=int), float(d_hat), time_us)
+                          np.array(iterations, dtype=int), float(d_hat), time_us,
+                          glitches_rejected=int(glitches), v=v)
 
     def stack(self) -> tuple[int, int]:
         """(bytes of stack used since reset, the stack's size), from the painted stack."""

@@ -11,11 +11,12 @@
  *   CMD_INIT       ->  CMD_INIT                        quad_mpc_init() / quad_nmpc_init()
  *   CMD_ESTIMATOR e -> CMD_ESTIMATOR                   quad_mpc_set_estimator(e) (NMPC: none, ignored)
  *   CMD_STEP x[12] ref[4] (float)
- *                  ->  CMD_STEP u[4] (float) codes[4] counts[4] (int) value (float)
- *                      systick (SysTick ticks at the CPU clock spent in the controller's step)
- *                      linear: codes = status per axis, counts = iterations per axis, value = d_hat;
+ *                  ->  CMD_STEP u[4] (float) codes[4] counts[4] (int) value (float) glitches (int)
+ *                      v[4] (float) systick (SysTick ticks at the CPU clock spent in the step)
+ *                      linear: codes = status per axis, counts = iterations per axis, value = d_hat,
+ *                      glitches = glitches_rejected, v = the axis inputs before the merge;
  *                      NMPC: codes = {status, fallback, 0, 0}, counts = {iterations, 0, 0, 0},
- *                      value = kkt; flight: as the NMPC, codes[2] = linear_in_control
+ *                      value = kkt, glitches and v 0; flight: as the NMPC, codes[2] = linear_in_control
  *   CMD_STACK      ->  CMD_STACK used size (bytes: stack high-water mark since reset, budget)
  *   CMD_QUIT       ->  (none; the emulator exits with status 0)
  *
@@ -27,7 +28,9 @@
 
 union word { float f; int32_t i; uint32_t u; };
 
-/* The controller: init, estimator switch, one step, and its info as the reply's words 5..13. */
+enum { INFO_WORDS = 14 };       /* codes[4] counts[4] value glitches v[4] */
+
+/* The controller: init, estimator switch, one step, and its info as the reply's words 5..18. */
 #if defined(PIL_FLIGHT)
 #include "quad_flight.h"
 
@@ -48,10 +51,10 @@ static void controller_step(const quad_real x[12], const quad_real ref[4], quad_
     quad_flight_step(x, ref, u, info);
 }
 
-static void encode_info(const pil_info *info, union word w[9])
+static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 {
     int i;
-    for (i = 0; i < 8; i++) {
+    for (i = 0; i < INFO_WORDS; i++) {
         w[i].i = 0;
     }
     w[0].i = info->nmpc.status;
@@ -80,10 +83,10 @@ static void controller_step(const quad_real x[12], const quad_real ref[4], quad_
     quad_nmpc_step(x, ref, u, info);
 }
 
-static void encode_info(const pil_info *info, union word w[9])
+static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 {
     int i;
-    for (i = 0; i < 8; i++) {
+    for (i = 0; i < INFO_WORDS; i++) {
         w[i].i = 0;
     }
     w[0].i = info->status;
@@ -111,7 +114,7 @@ static void controller_step(const quad_real x[12], const quad_real ref[4], quad_
     quad_mpc_step(x, ref, u, info);
 }
 
-static void encode_info(const pil_info *info, union word w[9])
+static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 {
     int i;
     for (i = 0; i < 4; i++) {
@@ -119,6 +122,10 @@ static void encode_info(const pil_info *info, union word w[9])
         w[4 + i].i = info->iterations[i];
     }
     w[8].f = info->d_hat;
+    w[9].i = info->glitches_rejected;
+    for (i = 0; i < 4; i++) {
+        w[10 + i].f = info->v[i];
+    }
 }
 #endif
 
@@ -218,7 +225,7 @@ static uint32_t stack_used(void)
 /* One control step: 16 words in (x, ref), 15 words out. */
 static void step(int32_t in, int32_t out)
 {
-    union word request[16], reply[15];
+    union word request[16], reply[6 + INFO_WORDS];
     quad_real x[12], ref[4], u[4];
     pil_info info;
     uint32_t t0, t1;
@@ -242,7 +249,7 @@ static void step(int32_t in, int32_t out)
         reply[1 + i].f = u[i];
     }
     encode_info(&info, &reply[5]);
-    reply[14].u = (t0 - t1) & SYST_MASK;
+    reply[5 + INFO_WORDS].u = (t0 - t1) & SYST_MASK;
     write_all(out, reply, sizeof reply);
 }
 
