@@ -73,14 +73,15 @@ def build_flight(tree: str | Path, real: str):
     tree = Path(tree)
     key = hashlib.sha256((tree / "manifest.json").read_bytes() + " ".join(HOST_CFLAGS).encode()).hexdigest()[:12]
     build = cache_dir("c", f"flight_{key}")
-    with cache_lock(f"c-flight_{key}"):
-        subprocess.run(["make", "-s", "-C", str(tree), "flight", f"BUILD={build}", "CC=gcc",
-                        f"CFLAGS={' '.join(HOST_CFLAGS)}"], check=True, capture_output=True, text=True)
     folders = [tree, tree / "nmpc"]
     cdef = header_cdef(tree / "quad_flight.h", folders) + _SHIM_CDEF.format(info="quad_flight_info")
     shim = _SHIM.format(header="quad_flight.h", step="quad_flight_step", info="quad_flight_info")
-    return build_extension(f"quad_flight_{real}", cdef, shim, folders, objects=[build / "libquad_flight.a"],
-                           cflags=HOST_CFLAGS + tuple(real_cflags(real)))
+    # the archive is read while the lock is held: another process's `make flight` rewrites it
+    with cache_lock(f"c-flight_{key}"):
+        subprocess.run(["make", "-s", "-C", str(tree), "flight", f"BUILD={build}", "CC=gcc",
+                        f"CFLAGS={' '.join(HOST_CFLAGS)}"], check=True, capture_output=True, text=True)
+        return build_extension(f"quad_flight_{real}", cdef, shim, folders, objects=[build / "libquad_flight.a"],
+                               cflags=HOST_CFLAGS + tuple(real_cflags(real)))
 
 
 def generated_dir(config: Config, solver: str = "rti", real: str = "double", N: int | None = None) -> Path:
