@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
 
 NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}

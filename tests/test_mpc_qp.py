@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
-from sparse_mpc import (BIG, DAQP_INFEASIBLE, DAQP_OPTIMAL, EXACT, Sparse, assert_agree, draw,
-                        solve_condensed)
+from sparse_mpc import BIG, DAQP_INFEASIBLE, DAQP_OPTIMAL, EXACT, Sparse, assert_agree, draw, solve_condensed
 
 AXES = ("x", "y", "z", "yaw")
 SAMPLES = 100              # feasible states per axis (at least 30 asked; cheap)

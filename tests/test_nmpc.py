@@ -6,8 +6,8 @@ import subprocess
 
 import numpy as np
 import pytest
-from quadmpc.codegen.config import load_config
 from quadmpc.codegen import emit_nmpc
+from quadmpc.codegen.config import load_config
 from quadmpc.codegen.emit_nmpc import generate_nmpc, real_cflags
 from quadmpc.codegen.nmpc_problem import (
     dense_a,

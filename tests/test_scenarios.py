@@ -4,7 +4,6 @@ Tolerances: settling within 8 s (SPEC); roll/pitch within 0.035 + 1e-4 rad (SPEC
 may exceed the 2° bound by that much); rotor limits held by the axis inputs themselves (inside their
 boxes to conftest.INPUT_TOL, merged without any clipping), not by the clip the merge applies last.
 """
-from pathlib import Path
 
 import numpy as np
 import pytest
