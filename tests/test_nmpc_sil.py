@@ -189,13 +189,17 @@ def _fast_start(vx: float = 15.0):
     return dataclasses.replace(sc, x0=tuple(x0), duration_s=60.0)
 
 
-def test_flight_controller_hands_over_to_the_linear_mpcs_and_recovers(cfg):
+@pytest.mark.parametrize("solver", ["osqp", "active_set"])
+def test_flight_controller_hands_over_to_the_linear_mpcs_and_recovers(cfg, solver):
     """Scenario: n1_x from vx = 15 m/s, the flight controller (quad_flight_step: the rti NMPC, the
     linear MPCs taking over on every step it does not solve, handing back after handback_after
-    solves in a row), float C.
+    solves in a row), float C, with either QP solver of the linear MPCs (the flight profile's is the
+    active set).
     Property: the handover happens (the linear MPCs are in control on at least one step, at the
     start, where the NMPC does not solve), the NMPC takes control back and the run ends at the
     reference: every output within 2 cm and at rest."""
+    if solver != "osqp":
+        cfg = load_config(overrides={"qp": {"solver": solver}})
     ctl = NmpcC(cfg, "rti", "float")
     plant = Plant(cfg.plant, cfg.Ts)
     sc = _fast_start()
