@@ -99,13 +99,14 @@ def exact_active_set(aq, theta: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, 
     return signs, clear
 
 
-def sampled(count: int = SAMPLES, seed: int = 0) -> dict:
-    """Part 1 (see the module docstring)."""
-    cfg = uncapped_config()
+def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = None) -> dict:
+    """Part 1 (see the module docstring), on `axes` of the default config or of the effective tree
+    `base` (e.g. with another [soft_constraints] l2_weight), caps lifted."""
+    cfg = uncapped_config(base)
     d = design(cfg)
     builds = {real: ActiveSetC(generated_dir(cfg, real)) for real in ("double", "float")}
     out = {}
-    for a in AXES:
+    for a in axes:
         ax = d.axes[a]
         aq, qp = ax.active_set, ax.qp
         t0 = time.perf_counter()

@@ -14,7 +14,7 @@ it). One iteration:
   tolerance per unit of 1 + sum |lam*| (what those values are accurate to), it is added. If none is,
   lam* takes one step of iterative refinement on the unit rows (the residual b[W] - M[W] w, solved
   with the same factorization). If the plan still misses W's equations by more than the primal
-  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum |w_j|)) (the Gram matrix squares the
+  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum_j |m_ij w_j|)) (the Gram matrix squares the
   condition of M[W], so an ill-conditioned working set can
   lose all its digits in float), lam and w come from a Householder QR of M[W]' from scratch, whose
   accuracy goes with the condition itself; if even that misses them, the solve ends with
@@ -176,16 +176,25 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     primal_tol, dual_tol = dt(tol.primal), dt(tol.dual)
     ulps = dt(4) * np.finfo(dt).eps          # a row's value is known to a few ulps of its terms
 
-    def slack_tol(bound, w_size):
-        """The violation a row may keep at its bound: the primal tolerance and the ulps of the terms
-        of m_i' w - bound (|bound| and w_size = sum |w_j|, |m_i| = 1)."""
-        return primal_tol + ulps * (abs(bound) + w_size)
+    def slack_tol(bound, terms):
+        """The violation a row may keep at its bound: the primal tolerance and the ulps of
+        m_i' w - bound (of |bound| and of its terms, sum_j |m_ij w_j|)."""
+        return primal_tol + ulps * (abs(bound) + terms)
 
     def misses(w):
-        w_size = dt(0)
-        for x in w:
-            w_size = w_size + abs(x)
-        return w_size, any(abs(e) > slack_tol(bq, w_size) for e, bq in zip(_residual(M, f.W, b, w), b))
+        """Whether w misses one of W's equations by more than slack_tol, the terms of m_i' w taken
+        with the size of w's own terms, sum_q |lam_q m_q| (w is formed from the multipliers)."""
+        wt = np.zeros(nz, dtype=dt)
+        for q in range(len(f.W)):
+            wt = wt + np.abs(f.lam[q] * M[f.W[q]])
+        for q, i in enumerate(f.W):
+            e, _ = _row_residual(M[i], b[q], w)
+            t = dt(0)
+            for j in range(nz):
+                t = t + abs(M[i, j]) * wt[j]
+            if abs(e) > slack_tol(b[q], t):
+                return True
+        return False
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
     G, M = qp.G.astype(dt), qp.M.astype(dt)
@@ -270,24 +279,20 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             inw = set(f.W)
             near = [r for r in range(nc) if r not in inw and (hi[r] - y[r] < trust + trust or y[r] - lo[r] < trust + trust)]
             w = _plan(f, M, nz, dt)
-            delta = f.solve(_residual(M, f.W, b, w))
+            delta = f.solve([e for e, _ in _residuals(M, f.W, b, w)])
             f.lam = [f.lam[q] + delta[q] for q in range(k)]
             w = _plan(f, M, nz, dt)
-            w_size, missed = misses(w)
-            if missed:
+            if misses(w):
                 f.lam, w = _qr_solve(M[f.W], b, dt)
-                w_size, missed = misses(w)
-                if missed:
+                if misses(w):
                     return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
             best = dt(0)
             for r in near:
-                v = dt(0)
-                row = M[r]
-                for j in range(nz):
-                    v = v + row[j] * w[j]
-                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], w_size):
+                e, t = _row_residual(M[r], dt(0), w)
+                v = -e
+                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], t):
                     best, i, side = v - hi[r], r, 1
-                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], w_size):
+                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], t):
                     best, i, side = lo[r] - v, r, -1
             if i < 0:
                 return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations)
@@ -309,16 +314,20 @@ def _most_violated(y, lo, hi, W: list, tol) -> tuple[int, int]:
     return (j // 2, 1 if j % 2 == 0 else -1) if both[j] > tol else (-1, 0)
 
 
-def _residual(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
-    """b[q] - m_{W[q]}' w, q in W: how far the plan misses W's equations."""
-    out = []
-    for q, i in enumerate(W):
-        s = b[q]
-        row = M[i]
-        for j in range(len(w)):
-            s = s - row[j] * w[j]
-        out.append(s)
-    return out
+def _row_residual(row: np.ndarray, b, w: np.ndarray) -> tuple:
+    """(b - m' w, sum_j |m_j w_j|) of one row m (nz,): its value and the size of the terms whose
+    rounding it carries."""
+    s, t = b, w.dtype.type(0)
+    for j in range(len(w)):
+        p = row[j] * w[j]
+        s = s - p
+        t = t + abs(p)
+    return s, t
+
+
+def _residuals(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
+    """[(b[q] - m_{W[q]}' w, its terms' size)], q in W: how far the plan misses W's equations."""
+    return [_row_residual(M[i], b[q], w) for q, i in enumerate(W)]
 
 
 def _qr_solve(MW: np.ndarray, b: list, dt) -> tuple[list, np.ndarray]:
