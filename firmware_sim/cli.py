@@ -174,7 +174,7 @@ def cmd_bench(args) -> int:
     if "nmpc" in parts:
         nmpc.run()
     if "qp" in parts:
-        qp.run()
+        qp.run(**({"count": args.samples} if args.samples else {}))
     if "peers" in parts:
         return peers.main([])
     return 0
@@ -266,6 +266,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="report")
     p = verb("bench", cmd_bench, "timing, instruction counts and the peers (results/bench_*.json)", config=False)
     p.add_argument("--parts", default="linear,nmpc,qp,peers", help="comma-separated subset of linear,nmpc,qp,peers")
+    p.add_argument("--samples", type=int, metavar="N",
+                   help="qp: feasible parameters sampled per axis (default 1e5, as issue 12 asks)")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "
                                    "(results/target.json)", config=False)
     p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc,linear_active_set (default: all)")

@@ -7,7 +7,8 @@ DAQP, the generated OSQP and osqp-python, in one process pinned to one core.
    QP one step earlier (its nominal successor), and warm from the shifted working set of an unrelated
    sample (a reference jump); every optimum against DAQP's (exact, primal_tol 1e-10): the largest
    error of the plan z, of the first input z0 the C computes, the same active set where the
-   solution is not degenerate; the largest iteration counts, which set the caps.
+   solution is not degenerate; the largest iteration counts, which set the caps. Then the same on
+   the x/y QPs of the flight profile (its l2_weight), under the key "flight".
 2. recorded (results/bench_qp.json): the axis QPs of the closed loops P1, R1 and T1 (recorded with
    the Python reference controller of the default config, bench.linear.record), every solver
    warm-started along each sequence from its own last solution shifted one stage (DAQP through its
@@ -37,6 +38,7 @@ from quadmpc.firmware_sim.paths import results_dir
 from quadmpc.firmware_sim.reference.linear import ReferenceController
 
 SAMPLES = 100_000               # feasible parameters per axis (issue 12)
+FLIGHT_AXES = ("x", "y")        # the axes whose QPs configs/flight.toml changes (its slack weight l2)
 UNCAPPED = 10_000               # the caps of the sampled builds: above any count the solver reaches
 RECORDED = ("p1_path", "r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg", "r1_yaw_pos",
             "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all")
@@ -284,8 +286,20 @@ def run(out_dir: Path | None = None, count: int = SAMPLES) -> dict:
     (out_dir / "bench_qp.json").write_text(json.dumps(table, indent=1) + "\n")
     t0 = time.perf_counter()
     samples = sampled(count)
-    print(f"\nactive-set C on {count} feasible parameters per axis (DAQP exact as the oracle), caps lifted; "
-          f"{time.perf_counter() - t0:.0f} s")
+    _print_samples(f"active-set C on {count} feasible parameters per axis (DAQP exact as the oracle), caps "
+                   f"lifted; {time.perf_counter() - t0:.0f} s", samples)
+    t0 = time.perf_counter()
+    flight = load_config("flight")
+    samples["flight"] = sampled(count, axes=FLIGHT_AXES, base=flight.effective)
+    _print_samples(f"the same on the flight profile's soft x/y QPs (configs/flight.toml: l2_weight "
+                   f"{flight.soft.l2_weight:g}); {time.perf_counter() - t0:.0f} s", samples["flight"])
+    (out_dir / "bench_qp_samples.json").write_text(json.dumps(samples, indent=1) + "\n")
+    print(f"\nwrote {out_dir / 'bench_qp.json'} and {out_dir / 'bench_qp_samples.json'}")
+    return {"table": table, "samples": samples}
+
+
+def _print_samples(title: str, samples: dict) -> None:
+    print(f"\n{title}")
     print(f"{'axis':<5}{'build':<7}{'iterations: cold':>17}{'warm next':>10}{'warm other':>11}{'solved':>9}"
           f"{'max |dz|':>10}{'p95':>9}{'max |dz0|':>10}{'warm max':>10}")
     for a, e in samples.items():
@@ -297,9 +311,6 @@ def run(out_dir: Path | None = None, count: int = SAMPLES) -> dict:
                   f"{max(r['warm_successor']['max_abs_error'], r['warm_unrelated']['max_abs_error']):>10.1e}")
         print(f"{'':<5}same active set as the exact optimum where it is not degenerate: "
               f"{e['double']['same_active_set_where_nondegenerate']} of {e['nondegenerate']}")
-    (out_dir / "bench_qp_samples.json").write_text(json.dumps(samples, indent=1) + "\n")
-    print(f"\nwrote {out_dir / 'bench_qp.json'} and {out_dir / 'bench_qp_samples.json'}")
-    return {"table": table, "samples": samples}
 
 
 if __name__ == "__main__":
