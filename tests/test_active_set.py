@@ -37,6 +37,10 @@ DOUBLE_TOL = 1e-9
 FLOAT_P95 = {"x": 2e-3, "y": 2e-3, "z": 1e-5, "yaw": 2e-6}
 FLOAT_MAX = {"x": 0.2, "y": 0.2, "z": 1e-4, "yaw": 5e-4}
 FLOAT_SOLVED = {"x": 0.99, "y": 0.99, "z": 0.999, "yaw": 0.999}
+# The flight profile's x/y (l2 = 1e3), measured on 1e5 samples (the "flight" rows): MEASURED_FLIGHT
+FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 5e-5}
+FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 5e-4}
+FLIGHT_SOLVED = {"double": 0.999, "float": 0.998}
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +157,22 @@ def test_float_build_stays_close(builds, samples, uncapped, axis):
     assert ok.mean() >= FLOAT_SOLVED[axis]
     err = np.abs(bench_qp.plans(uncapped.axes[axis].active_set, theta, r["lam"]) - ex.z).max(axis=1)[ok]
     assert np.percentile(err, 95) <= FLOAT_P95[axis] and err.max() <= FLOAT_MAX[axis]
+
+
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_flight_profile_float_build_is_accurate(axis):
+    """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
+    well conditioned where 3e5's are not): the float build's plan close to DAQP's and almost every
+    solve solved, cold; the double build still exact."""
+    d = design(bench_qp.uncapped_config(load_config("flight").effective))
+    aq = d.axes[axis].active_set
+    theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(SAMPLES)
+    for real in ("double", "float"):
+        r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta)
+        ok = r["status"] == st.SOLVED
+        assert ok.mean() >= FLIGHT_SOLVED[real]
+        err = np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max(axis=1)[ok]
+        assert err.max() <= FLIGHT_MAX[real] and np.percentile(err, 95) <= FLIGHT_P95[real]
 
 
 @pytest.mark.parametrize("real", ["double", "float"])

@@ -127,7 +127,8 @@ SWEEP = [
     ("eps 1e-5", _osqp(eps_abs=1e-5, eps_rel=1e-5)), ("angle margin 1e-4", _osqp(angle_margin=1e-4)),
     ("hard angle bounds", _soft(enabled=False)),
     ("soft l1 300", _soft(l1_weight=300.0)), ("soft l1 3000", _soft(l1_weight=3000.0)),
-    ("soft l2 1", _soft(l2_weight=1.0)), ("soft l2 3e4", _soft(l2_weight=3e4)), ("soft l2 3e6", _soft(l2_weight=3e6)),
+    ("soft l2 1", _soft(l2_weight=1.0)), ("soft l2 1e3", _soft(l2_weight=1e3)), ("soft l2 3e4", _soft(l2_weight=3e4)),
+    ("soft l2 3e6", _soft(l2_weight=3e6)),
 ]
 STUDY_SCENARIOS = ("p1_path", "r1_x_pos", "t1_all")
 

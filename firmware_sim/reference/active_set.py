@@ -14,14 +14,14 @@ it). One iteration:
   tolerance per unit of 1 + sum |lam*| (what those values are accurate to), it is added. If none is,
   lam* takes one step of iterative refinement on the unit rows (the residual b[W] - M[W] w, solved
   with the same factorization). If the plan still misses W's equations by more than the primal
-  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum_j |m_ij w_j|)) (the Gram matrix squares the
+  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum |w_j|)) (the Gram matrix squares the
   condition of M[W], so an ill-conditioned working set can
   lose all its digits in float), lam and w come from a Householder QR of M[W]' from scratch, whose
   accuracy goes with the condition itself; if even that misses them, the solve ends with
   SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that of a
   bound) are checked again on the unit rows, m_i' w, which does not lose the digits -G[:, W] lam*
-  loses to large multipliers: the plan is optimal if they hold to the primal tolerance, else the
-  most violated one is added. If lam* is not
+  loses to large multipliers: the plan is optimal if they hold to the primal tolerance (and the few
+  ulps of their own terms, 4 eps (|b| + sum_j |m_ij w_j|)), else the most violated one is added. If lam* is not
   dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
   constraint leaves W.
 - a constraint whose new pivot is below the pivot tolerance (or with nz constraints in W already)
@@ -182,19 +182,13 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         return primal_tol + ulps * (abs(bound) + terms)
 
     def misses(w):
-        """Whether w misses one of W's equations by more than slack_tol, the terms of m_i' w taken
-        with the size of w's own terms, sum_q |lam_q m_q| (w is formed from the multipliers)."""
-        wt = np.zeros(nz, dtype=dt)
-        for q in range(len(f.W)):
-            wt = wt + np.abs(f.lam[q] * M[f.W[q]])
-        for q, i in enumerate(f.W):
-            e, _ = _row_residual(M[i], b[q], w)
-            t = dt(0)
-            for j in range(nz):
-                t = t + abs(M[i, j]) * wt[j]
-            if abs(e) > slack_tol(b[q], t):
-                return True
-        return False
+        """Whether w misses one of W's equations by more than slack_tol, with the size of the whole
+        plan, sum_j |w_j|, for its terms: w is computed (from the multipliers or by the QR's
+        reflections) from every component, not only from the row's."""
+        w_size = dt(0)
+        for x in w:
+            w_size = w_size + abs(x)
+        return any(abs(e) > slack_tol(bq, w_size) for (e, _), bq in zip(_residuals(M, f.W, b, w), b))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
     G, M = qp.G.astype(dt), qp.M.astype(dt)
