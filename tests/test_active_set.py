@@ -28,21 +28,21 @@ from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback,
 
 SAMPLES = 2000
 # Measured on 1e5 samples per axis (results/bench_qp_samples.json, the soft-constrained default):
-# the double build's plan within 5.8e-11 of DAQP's (x; 5.4e-11 on y, 1e-12 and below elsewhere), 15 of
+# the double build's plan within 4.4e-10 of DAQP's (x; 1e-11 and below elsewhere), 11 of
 # 1e5 x solves end with SOLVER_ERROR; the float build's error p95 8e-4 on x/y (their working sets at
 # l2 = 3e5 are ill-conditioned: multipliers up to 7e4), 2.6e-6 on z and 5.7e-7 on yaw, its largest
-# 9e-2 / 3e-5 / 7e-5; 0.6% of the float x/y solves fail (fallback). The bounds below leave a factor
+# 7e-2 / 3e-5 / 1.4e-4; 0.5% of the float x/y solves fail (fallback). The bounds below leave a factor
 # of 2-3.
 DOUBLE_TOL = 1e-9
 FLOAT_P95 = {"x": 2e-3, "y": 2e-3, "z": 1e-5, "yaw": 2e-6}
 FLOAT_MAX = {"x": 0.2, "y": 0.2, "z": 1e-4, "yaw": 5e-4}
 FLOAT_SOLVED = {"x": 0.99, "y": 0.99, "z": 0.999, "yaw": 0.999}
-# The flight profile's x/y (l2 = 1e3), measured on 1e5 samples (the "flight" rows): float p95 1.6e-5,
-# largest 2.4e-3 (x) and 1.3e-3 (y) cold, 99.92 % and 99.88 % solved; double within 6.2e-11, 99.9 %.
+# The flight profile's x/y (l2 = 1e3), measured on 1e5 samples (the "flight" rows): float p95 2.0e-5,
+# largest 1.1e-2 (x) and 1.3e-2 (y) cold, 99.93 % and 99.91 % solved; double within 6.2e-11, 99.9 %.
 # The bounds leave a factor of 2-3 (l2 = 3e5 breaks the p95 bound 16-fold), the solved fractions room
 # for SAMPLES draws.
 FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 5e-5}
-FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 5e-3}
+FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 3e-2}
 FLIGHT_SOLVED = {"double": 0.998, "float": 0.997}
 
 

@@ -20,8 +20,8 @@ it). One iteration:
   accuracy goes with the condition itself; if even that misses them, the solve ends with
   SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that of a
   bound) are checked again on the unit rows, m_i' w, which does not lose the digits -G[:, W] lam*
-  loses to large multipliers: the plan is optimal if they hold to the primal tolerance (and the few
-  ulps of their own terms, 4 eps (|b| + sum_j |m_ij w_j|)), else the most violated one is added. If lam* is not
+  loses to large multipliers: the plan is optimal if they hold to the primal tolerance, else the
+  most violated one is added. If lam* is not
   dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
   constraint leaves W.
 - a constraint whose new pivot is below the pivot tolerance (or with nz constraints in W already)
@@ -176,19 +176,16 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     primal_tol, dual_tol = dt(tol.primal), dt(tol.dual)
     ulps = dt(4) * np.finfo(dt).eps          # a row's value is known to a few ulps of its terms
 
-    def slack_tol(bound, terms):
-        """The violation a row may keep at its bound: the primal tolerance and the ulps of
-        m_i' w - bound (of |bound| and of its terms, sum_j |m_ij w_j|)."""
-        return primal_tol + ulps * (abs(bound) + terms)
+    def slack_tol(bound, w_size):
+        """The violation a row may keep at its bound: the primal tolerance and the ulps of the terms
+        of m_i' w - bound (|bound| and w_size = sum |w_j|, |m_i| = 1)."""
+        return primal_tol + ulps * (abs(bound) + w_size)
 
     def misses(w):
-        """Whether w misses one of W's equations by more than slack_tol, with the size of the whole
-        plan, sum_j |w_j|, for its terms: w is computed (from the multipliers or by the QR's
-        reflections) from every component, not only from the row's."""
         w_size = dt(0)
         for x in w:
             w_size = w_size + abs(x)
-        return any(abs(e) > slack_tol(bq, w_size) for (e, _), bq in zip(_residuals(M, f.W, b, w), b))
+        return w_size, any(abs(e) > slack_tol(bq, w_size) for e, bq in zip(_residual(M, f.W, b, w), b))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
     G, M = qp.G.astype(dt), qp.M.astype(dt)
@@ -273,20 +270,24 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             inw = set(f.W)
             near = [r for r in range(nc) if r not in inw and (hi[r] - y[r] < trust + trust or y[r] - lo[r] < trust + trust)]
             w = _plan(f, M, nz, dt)
-            delta = f.solve([e for e, _ in _residuals(M, f.W, b, w)])
+            delta = f.solve(_residual(M, f.W, b, w))
             f.lam = [f.lam[q] + delta[q] for q in range(k)]
             w = _plan(f, M, nz, dt)
-            if misses(w):
+            w_size, missed = misses(w)
+            if missed:
                 f.lam, w = _qr_solve(M[f.W], b, dt)
-                if misses(w):
+                w_size, missed = misses(w)
+                if missed:
                     return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
             best = dt(0)
             for r in near:
-                e, t = _row_residual(M[r], dt(0), w)
-                v = -e
-                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], t):
+                v = dt(0)
+                row = M[r]
+                for j in range(nz):
+                    v = v + row[j] * w[j]
+                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], w_size):
                     best, i, side = v - hi[r], r, 1
-                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], t):
+                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], w_size):
                     best, i, side = lo[r] - v, r, -1
             if i < 0:
                 return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations)
@@ -308,20 +309,16 @@ def _most_violated(y, lo, hi, W: list, tol) -> tuple[int, int]:
     return (j // 2, 1 if j % 2 == 0 else -1) if both[j] > tol else (-1, 0)
 
 
-def _row_residual(row: np.ndarray, b, w: np.ndarray) -> tuple:
-    """(b - m' w, sum_j |m_j w_j|) of one row m (nz,): its value and the size of the terms whose
-    rounding it carries."""
-    s, t = b, w.dtype.type(0)
-    for j in range(len(w)):
-        p = row[j] * w[j]
-        s = s - p
-        t = t + abs(p)
-    return s, t
-
-
-def _residuals(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
-    """[(b[q] - m_{W[q]}' w, its terms' size)], q in W: how far the plan misses W's equations."""
-    return [_row_residual(M[i], b[q], w) for q, i in enumerate(W)]
+def _residual(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
+    """b[q] - m_{W[q]}' w, q in W: how far the plan misses W's equations."""
+    out = []
+    for q, i in enumerate(W):
+        s = b[q]
+        row = M[i]
+        for j in range(len(w)):
+            s = s - row[j] * w[j]
+        out.append(s)
+    return out
 
 
 def _qr_solve(MW: np.ndarray, b: list, dt) -> tuple[list, np.ndarray]:
