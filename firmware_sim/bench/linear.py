@@ -195,7 +195,7 @@ def run(out: Path | None = None, scenario: str = "p1_path") -> dict:
     for real in ("double", "float"):
         runs[f"c_{real}"] = replay(CController(generated_dir(cfg, real), profiling=True), seq)
     result = {"scenario": scenario, "steps": len(seq["x"]), "cpu": pinned,
-              "osqp": {a: osqp_settings(d, a) for a in AXES},
+              "osqp": {a: osqp_settings(cfg, a) for a in AXES},
               "axes": {}, "full_step": {}}
     print(f"linear MPC benchmark on {scenario} ({len(seq['x'])} steps, every controller fed the same "
           f"states), {pinned}")
