@@ -30,7 +30,8 @@ union word { float f; int32_t i; uint32_t u; };
 
 enum { INFO_WORDS = 14 };       /* codes[4] counts[4] value glitches v[4] */
 
-/* The controller: init, estimator switch, one step, and its info as the reply's words 5..18. */
+/* The controller: init, estimator switch, one step, and its info as the reply's words 5..18
+ * (encode_info sets the words its controller reports; step() zeroes them all first). */
 #if defined(PIL_FLIGHT)
 #include "quad_flight.h"
 
@@ -53,10 +54,6 @@ static void controller_step(const quad_real x[12], const quad_real ref[4], quad_
 
 static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 {
-    int i;
-    for (i = 0; i < INFO_WORDS; i++) {
-        w[i].i = 0;
-    }
     w[0].i = info->nmpc.status;
     w[1].i = info->nmpc.fallback;
     w[2].i = info->linear_in_control;
@@ -85,10 +82,6 @@ static void controller_step(const quad_real x[12], const quad_real ref[4], quad_
 
 static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 {
-    int i;
-    for (i = 0; i < INFO_WORDS; i++) {
-        w[i].i = 0;
-    }
     w[0].i = info->status;
     w[1].i = info->fallback;
     w[4].i = info->iterations;
@@ -222,7 +215,7 @@ static uint32_t stack_used(void)
     return (uint32_t)((uintptr_t)_stack_top - (uintptr_t)p);
 }
 
-/* One control step: 16 words in (x, ref), 15 words out. */
+/* One control step: 16 words in (x, ref), 6 + INFO_WORDS words out. */
 static void step(int32_t in, int32_t out)
 {
     union word request[16], reply[6 + INFO_WORDS];
@@ -247,6 +240,9 @@ static void step(int32_t in, int32_t out)
     reply[0].u = CMD_STEP;
     for (i = 0; i < 4; i++) {
         reply[1 + i].f = u[i];
+    }
+    for (i = 0; i < INFO_WORDS; i++) {
+        reply[5 + i].i = 0;
     }
     encode_info(&info, &reply[5]);
     reply[5 + INFO_WORDS].u = (t0 - t1) & SYST_MASK;
