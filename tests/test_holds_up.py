@@ -36,7 +36,7 @@ def test_nominal_noise_and_dispersions_hold_up(name):
 @pytest.mark.parametrize("name", STRESS)
 def test_no_stress_run_diverges(name):
     # SPEC §7 stress: every run ends within 1 m of its reference, nothing is NaN (measured over the
-    # first 40 runs of each: final error p99 0.09-0.16 m)
+    # 1000 runs of each, make campaign: final error p99 0.08-0.20 m)
     for r in records(name, 5):
         m = r["metrics"]
         assert m["finite"], r["index"]
