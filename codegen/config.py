@@ -86,6 +86,9 @@ class EstimatorConfig:
     angle_margin_sigmas: float   # QP angle bounds tightened by this many sigma of the angle estimate
     gate_sigmas: float           # a measurement whose innovation exceeds this many sigma is rejected
     reinit_after: int            # after this many rejections in a row, restart from the measurement
+    rate_levels: int             # gains for the rate noise at 2, 4, .. 2^rate_levels x [sensors] rate; 0: off
+    rate_forgetting: float       # weight of the newest squared innovation in its running mean
+    rate_guard_sigmas: float     # x/y: a position innovation rms above this many sigma holds the nominal gain
 
 
 @dataclass(frozen=True)
@@ -347,7 +350,10 @@ def _build(tree: dict) -> Config:
                                 _number(es, "disturbance_sigma", "estimator", lo=0.0, lo_open=True),
                                 _number(es, "angle_margin_sigmas", "estimator", lo=0.0, hi=10.0),
                                 _number(es, "gate_sigmas", "estimator", lo=1.0, lo_open=True),
-                                _number(es, "reinit_after", "estimator", lo=1, hi=1000, integer=True))
+                                _number(es, "reinit_after", "estimator", lo=1, hi=1000, integer=True),
+                                _number(es, "rate_levels", "estimator", lo=0, hi=10, integer=True),
+                                _number(es, "rate_forgetting", "estimator", lo=0.0, hi=1.0, lo_open=True),
+                                _number(es, "rate_guard_sigmas", "estimator", lo=1.0))
     delay_steps = _number(d, "delay_steps", "design", lo=0, hi=1, integer=True)
     s = tree["osqp"]
     osqp = OsqpConfig(

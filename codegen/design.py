@@ -8,7 +8,7 @@ config.round_digits significant digits here, once, so Python and C read the same
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -114,8 +114,19 @@ def _estimator(config: Config, sub: Subsystem) -> Estimator | None:
     wrap = sub.output if sub.states[sub.output] == "yaw" else -1
     sigma = r(e.innovation_sigma)
     gate = np.where(e.Ca[:, sub.output] != 0, r(es.gate_sigmas * sigma), np.inf)    # the output's innovation
-    return Estimator(e.kind, r(e.Aa), r(e.Ba), r(e.Ca), r(e.L), e.posterior_sigma, sigma, wrap, gate,
-                     es.reinit_after)
+    est = Estimator(e.kind, r(e.Aa), r(e.Ba), r(e.Ca), r(e.L), e.posterior_sigma, sigma, wrap, gate,
+                    es.reinit_after)
+    if es.kind != "kalman" or not es.rate_levels or sub.states[0] not in ("wx", "wy", "wz"):
+        return est
+    # the gains at the rate sigma x 2^j, and their predicted rate innovation variances
+    sensor_sigma = np.array([sensors.sigma(s) for s in sub.states])
+    banks = [kalman_filter(sub.A, sub.B, np.where(np.arange(len(sub.states)) == 0, 2.0 ** j, 1.0) * sensor_sigma,
+                           es.input_sigma, es.disturbance_sigma) for j in range(es.rate_levels + 1)]
+    s_rate = np.array([b.innovation_sigma[0] for b in banks])
+    guard_row = sub.output if sub.velocity != 0 else -1      # yaw: its output integrates the rate itself
+    guard = (es.rate_guard_sigmas * sigma[guard_row]) ** 2 if guard_row >= 0 else np.inf
+    return replace(est, rate_L=r(np.array([b.L for b in banks[1:]])), rate_threshold=r(s_rate[1:] ** 2),
+                   forgetting=es.rate_forgetting, guard_row=guard_row, guard_variance=float(r(guard)))
 
 
 STABLE = 1.0 - 1e-9        # largest closed-loop spectral radius that counts as stabilizing

@@ -92,7 +92,12 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
                                           Ba=_numbers(est.Ba, real), Ca=_numbers(est.Ca, real),
                                           L=_numbers(est.L, real), wrap=est.wrap,
                                           gate=_numbers(est.gate_bound, real),
-                                          reinit_after=est.reinit_after),
+                                          reinit_after=est.reinit_after, levels=est.levels,
+                                          rate_L=_numbers(est.rate_L if est.levels else [], real),
+                                          rate_threshold=_numbers(est.rate_threshold if est.levels else [], real),
+                                          forgetting=c_number(est.forgetting, real), guard_row=est.guard_row,
+                                          guard_variance=c_number(est.guard_variance, real),
+                                          means0=_numbers(est.running_means(), real)),
     )
 
 

@@ -27,6 +27,17 @@ the gain is the stationary Kalman gain, L = Pp Ca' (Ca Pp Ca' + V)^-1 with Pp th
 solution of the filter DARE (scipy.linalg.solve_discrete_are). Because d is estimated on every
 axis, the target (xs, us) removes any constant input bias: a rotor-gain mismatch or a weak rotor
 leaves no steady offset in x, y and yaw either, not only in z.
+
+Rate-noise adaptation (axes whose first state is a body rate: x, y, yaw): the filter also holds the
+stationary gains for the rate sensor's sigma times 2, 4, .. 2^k (rate_L). Each good sample updates
+the running mean of the squared rate innovation, var+ = (1 - forgetting) var + forgetting e_rate^2,
+and the gain of the highest level whose predicted rate innovation variance var exceeds
+(rate_threshold[j]: level j + 1's) updates the estimate; the gyro stays trusted until it is clearly
+noisier than designed (the mismatched plant inflates the nominal innovations by up to 1.3x). A noisy gyro is then
+not followed: the rate comes from the angle and the model. The guard (x and y): while the running
+mean of the output's (position's) squared innovation exceeds guard_variance, every sensor is noisier
+than designed, the angle cannot stand in for the rate, and the nominal gain stays. Adaptation on,
+the rate estimate starts at zero (the vehicle at rest), so one noisy first sample is not believed.
 """
 from __future__ import annotations
 
@@ -52,6 +63,11 @@ class Estimator:
     wrap: int = -1             # the state that is an angle compared modulo 2π (yaw), or -1
     gate_bound: np.ndarray | None = None   # (m,) largest plausible innovation per output (inf: not gated)
     reinit_after: int = 1      # rejections in a row after which the next sample restarts the estimate
+    rate_L: np.ndarray | None = None            # (k, n+1, m) gains at rate sigma x 2 .. 2^k; None: no adaptation
+    rate_threshold: np.ndarray | None = None    # (k,) level j+1's predicted squared rate innovation
+    forgetting: float = 0.0    # weight of the newest squared innovation in the running means
+    guard_row: int = -1        # the measured output whose innovation guards the adaptation, or -1
+    guard_variance: float = np.inf    # its running mean above which the nominal gain (level 0) stays
 
     @property
     def n(self) -> int:
@@ -69,18 +85,46 @@ class Estimator:
         """Whether every entry of the innovation lies within its gate_bound (no bound: always)."""
         return self.gate_bound is None or bool(np.all(np.abs(self.innovation(prior, y)) <= self.gate_bound))
 
+    @property
+    def levels(self) -> int:
+        """Rate-noise levels beyond the nominal gain (0: no adaptation)."""
+        return 0 if self.rate_L is None else len(self.rate_L)
+
     def start(self, x: np.ndarray) -> np.ndarray:
-        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped."""
+        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped; with rate
+        adaptation the rate (state 0) starts at rest."""
         xa = np.concatenate((x, [0.0]))
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])
+        if self.levels:
+            xa[0] = 0.0
         return xa
 
-    def update(self, prior: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The estimate xa (n+1,) from the prior and the measured outputs y (m,). An angle state
-        (wrap) takes its innovation modulo 2π and stays in (-π, π], so a measured yaw that wraps
-        from +π to -π is a small change, not a turn."""
-        xa = prior + self.L @ self.innovation(prior, y)
+    def running_means(self) -> np.ndarray:
+        """The running means [rate, guard] of squared innovations before any sample: as designed."""
+        s = self.innovation_sigma
+        return np.array([s[0] ** 2, s[self.guard_row] ** 2 if self.guard_row >= 0 else 0.0])
+
+    def adapt(self, means: np.ndarray, e: np.ndarray) -> int:
+        """Fold the innovation e (m,) of a good sample into the running means [rate, guard] (in
+        place) and return the gain level to update with."""
+        if not self.levels:
+            return 0
+        f = self.forgetting
+        means[0] = (1.0 - f) * means[0] + f * e[0] * e[0]
+        if self.guard_row >= 0:
+            means[1] = (1.0 - f) * means[1] + f * e[self.guard_row] * e[self.guard_row]
+            if means[1] > self.guard_variance:
+                return 0
+        return int(np.count_nonzero(means[0] > self.rate_threshold))
+
+    def update(self, prior: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
+        """The estimate xa (n+1,) from the prior and the measured outputs y (m,), with the gain of
+        rate-noise `level` (0: the nominal L). An angle state (wrap) takes its innovation modulo
+        2π and stays in (-π, π], so a measured yaw that wraps from +π to -π is a small change, not
+        a turn."""
+        L = self.L if level == 0 else self.rate_L[level - 1]
+        xa = prior + L @ self.innovation(prior, y)
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])
         return xa

@@ -112,6 +112,7 @@ class ReferenceController:
         self.xhat = {}                    # axis -> estimate [x; d], once a good measurement came
         self.prior = {}                   # axis -> its prediction for the next sample
         self.rejected = {a: 0 for a in AXES}    # axis -> measurements rejected in a row (glitches)
+        self.means = {}                   # axis -> running means of squared innovations (rate adaptation)
         self.pending = {a: 0.0 for a in AXES}   # axis input in flight (delay_steps = 1)
         self.us_last = {a: 0.0 for a in AXES}
         self.ref_gov = {}                 # axis -> governed reference (reference_rate), once started
@@ -138,6 +139,7 @@ class ReferenceController:
         if a not in self.xhat:
             if good:
                 self.xhat[a] = est.start(xa)
+                self.means[a] = est.running_means()
             return False
         prior = self.prior[a]
         if not good:
@@ -146,7 +148,8 @@ class ReferenceController:
         y = est.Ca[:, :-1] @ xa
         if est.plausible(prior, y):
             self.rejected[a] = 0
-            self.xhat[a] = est.update(prior, y)
+            level = est.adapt(self.means[a], est.innovation(prior, y))
+            self.xhat[a] = est.update(prior, y, level)
             return False
         if self.rejected[a] >= est.reinit_after:
             self.rejected[a] = 0
