@@ -100,6 +100,14 @@ class Estimator:
             xa[0] = 0.0
         return xa
 
+    def restart(self, x: np.ndarray, d: float) -> np.ndarray:
+        """The estimate restarted from a measured state x (n,) after rejected samples (a real
+        change): x itself, an angle wrapped, the disturbance estimate d kept."""
+        xa = np.concatenate((x, [d]))
+        if self.wrap >= 0:
+            xa[self.wrap] = wrap_angle(xa[self.wrap])
+        return xa
+
     def running_means(self) -> np.ndarray:
         """The running means [rate, guard] of squared innovations before any sample: as designed."""
         s = self.innovation_sigma

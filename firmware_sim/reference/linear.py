@@ -153,7 +153,7 @@ class ReferenceController:
             return False
         if self.rejected[a] >= est.reinit_after:
             self.rejected[a] = 0
-            self.xhat[a] = np.concatenate((est.start(xa)[:-1], prior[-1:]))
+            self.xhat[a] = est.restart(xa, prior[-1])
             return False
         self.rejected[a] += 1
         self.xhat[a] = prior
