@@ -97,7 +97,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
                                           rate_threshold=_numbers(est.rate_threshold if est.levels else [], real),
                                           forgetting=c_number(est.forgetting, real), guard_row=est.guard_row,
                                           guard_variance=c_number(est.guard_variance, real),
-                                          means0=_numbers(est.running_means(), real)),
+                                          means0=_numbers(est.running_means()[:2], real)),
     )
 
 

@@ -36,8 +36,8 @@ and the gain of the highest level whose predicted rate innovation variance var e
 noisier than designed (the mismatched plant inflates the nominal innovations by up to 1.3x). A noisy gyro is then
 not followed: the rate comes from the angle and the model. The guard (x and y): while the running
 mean of the output's (position's) squared innovation exceeds guard_variance, every sensor is noisier
-than designed, the angle cannot stand in for the rate, and the nominal gain stays. Adaptation on,
-the rate estimate starts at zero (the vehicle at rest), so one noisy first sample is not believed.
+than designed, the angle cannot stand in for the rate, and the nominal gain stays. Left open: the first sample is believed whole (the steady-state gains have no initial covariance), so
+with a noisy gyro its error, propagated, is taken up by d before the angles expose it.
 """
 from __future__ import annotations
 
@@ -91,35 +91,29 @@ class Estimator:
         return 0 if self.rate_L is None else len(self.rate_L)
 
     def start(self, x: np.ndarray) -> np.ndarray:
-        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped; with rate
-        adaptation the rate (state 0) starts at rest."""
+        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped."""
         xa = np.concatenate((x, [0.0]))
-        if self.wrap >= 0:
-            xa[self.wrap] = wrap_angle(xa[self.wrap])
-        if self.levels:
-            xa[0] = 0.0
-        return xa
-
-    def restart(self, x: np.ndarray, d: float) -> np.ndarray:
-        """The estimate restarted from a measured state x (n,) after rejected samples (a real
-        change): x itself, an angle wrapped, the disturbance estimate d kept."""
-        xa = np.concatenate((x, [d]))
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])
         return xa
 
     def running_means(self) -> np.ndarray:
-        """The running means [rate, guard] of squared innovations before any sample: as designed."""
+        """The adaptation's state before any sample: the running means [rate, guard] as designed
+        and the last rate innovation (0)."""
         s = self.innovation_sigma
-        return np.array([s[0] ** 2, s[self.guard_row] ** 2 if self.guard_row >= 0 else 0.0])
+        return np.array([s[0] ** 2, s[self.guard_row] ** 2 if self.guard_row >= 0 else 0.0, 0.0])
 
     def adapt(self, means: np.ndarray, e: np.ndarray) -> int:
-        """Fold the innovation e (m,) of a good sample into the running means [rate, guard] (in
-        place) and return the gain level to update with."""
+        """Fold the innovation e (m,) of a good sample into the running means (in place) and
+        return the gain level to update with. The rate's mean is of half the squared change of
+        its innovation: white noise counts in full, a slowly varying model error (a mismatched
+        plant, a hard manoeuvre) hardly at all."""
         if not self.levels:
             return 0
         f = self.forgetting
-        means[0] = (1.0 - f) * means[0] + f * e[0] * e[0]
+        de = e[0] - means[2]
+        means[2] = e[0]
+        means[0] = (1.0 - f) * means[0] + f * 0.5 * de * de
         if self.guard_row >= 0:
             means[1] = (1.0 - f) * means[1] + f * e[self.guard_row] * e[self.guard_row]
             if means[1] > self.guard_variance:

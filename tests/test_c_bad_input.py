@@ -10,7 +10,7 @@ import pytest
 from conftest import INPUT_TOL, axis_boxes, merged
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import load_config
-from quadmpc.codegen.model import IDX, wrap_angle
+from quadmpc.codegen.model import IDX
 from quadmpc.codegen.output import file_hashes
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 
@@ -104,12 +104,11 @@ def test_bad_reference_entry(ctl, bad, entry):
 
 
 @pytest.mark.parametrize("state, value", [("px", 50.0), ("py", -50.0), ("pz", 50.0), ("roll", 1.0),
-                                          ("pitch", -1.0), ("yaw", 30.0), ("vx", 10.0)])
+                                          ("pitch", -1.0), ("yaw", 30.0), ("vx", 10.0), ("wz", 5.0)])
 def test_state_far_outside_the_feasible_set(ctl, state, value):
     """Finite but infeasible (e.g. 50 m from the target, 1 rad roll): a non-solved status on that
     axis with the saturated-LQR fallback, a safe command, and recovery once back near hover.
-    (Yaw and z have no state constraints: a far yaw is just a turn, which must solve. A far rate on
-    the first sample is not believed: test_real_spin_is_followed_then_falls_back.)"""
+    (Yaw and z have no state constraints: a far yaw is just a turn, which must solve.)"""
     x = HOVER.copy()
     x[IDX[state]] = value
     r = ctl.step(x, REF0)
@@ -117,31 +116,9 @@ def test_state_far_outside_the_feasible_set(ctl, state, value):
     axis = STATE_AXIS[state]
     if state in ("yaw",):
         assert r.status[axis] == st.SOLVED
-    else:
+    elif state in ("px", "py", "pz", "roll", "pitch", "vx", "wz"):
         # the float active set may also give up with SOLVER_ERROR (measured: roll 1 rad, 77 iterations)
         assert r.status[axis] in (st.PRIMAL_INFEASIBLE, st.MAX_ITER, st.SOLVER_ERROR)
-    assert list(recover(ctl).status) == [st.SOLVED] * 4
-
-
-def test_real_spin_is_followed_then_falls_back(ctl):
-    """A 5 rad/s yaw spin from the first sample, the yaw angle advancing with it: the rate-adapting
-    filter starts the rate at rest (one noisy first sample is not believed), its gate rejects the
-    yaw jumps of 1 rad per sample as glitches, and after reinit_after of them restarts from the
-    measurement, spin included: from then the yaw QP cannot stop it within its horizon (primal
-    infeasible or the cap) and the fallback flies; every command safe; then recovery."""
-    d = _DESIGN["d"]
-    assert d.axes["yaw"].estimator.levels > 0
-    x = HOVER.copy()
-    x[IDX["wz"]] = 5.0
-    status = []
-    for _ in range(d.config.estimator.reinit_after + 3):
-        r = ctl.step(x, REF0)
-        assert safe(r)
-        status.append(int(r.status[3]))
-        x[IDX["yaw"]] = float(wrap_angle(x[IDX["yaw"]] + 5.0 * d.config.Ts))
-    k = d.config.estimator.reinit_after + 1
-    assert status[:k] == [st.SOLVED] * k
-    assert all(s in (st.PRIMAL_INFEASIBLE, st.MAX_ITER) for s in status[k:])
     assert list(recover(ctl).status) == [st.SOLVED] * 4
 
 

@@ -14,8 +14,11 @@ import pytest
 from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
 
 NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}
-# Not here: t1_noise10x_c and t1_rate_noise_c, where runs do diverge (README, "Does it hold up?")
-STRESS = ("t1_delay_c", "t1_gust_c", "t1_rotor80_c", "t1_glitch5_c", "t1_glitch20_c", "t1_glitch60_c")
+# Not here: t1_noise10x_c, where runs do diverge (README, "Does it hold up?"). t1_rate_noise_c: its
+# first runs end within 1 m with the rate-noise adaptation (all but 1 of the first 14, 146 of the
+# first 200), without it 18 of 1000 did.
+STRESS = ("t1_delay_c", "t1_gust_c", "t1_rotor80_c", "t1_glitch5_c", "t1_glitch20_c", "t1_glitch60_c",
+          "t1_rate_noise_c")
 
 
 def records(name: str, n: int) -> list[dict]:

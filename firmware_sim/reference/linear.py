@@ -113,6 +113,7 @@ class ReferenceController:
         self.prior = {}                   # axis -> its prediction for the next sample
         self.rejected = {a: 0 for a in AXES}    # axis -> measurements rejected in a row (glitches)
         self.means = {}                   # axis -> running means of squared innovations (rate adaptation)
+        self.level = {a: 0 for a in AXES}       # axis -> rate-noise level of its last update (0: nominal gain)
         self.pending = {a: 0.0 for a in AXES}   # axis input in flight (delay_steps = 1)
         self.us_last = {a: 0.0 for a in AXES}
         self.ref_gov = {}                 # axis -> governed reference (reference_rate), once started
@@ -148,12 +149,12 @@ class ReferenceController:
         y = est.Ca[:, :-1] @ xa
         if est.plausible(prior, y):
             self.rejected[a] = 0
-            level = est.adapt(self.means[a], est.innovation(prior, y))
-            self.xhat[a] = est.update(prior, y, level)
+            self.level[a] = est.adapt(self.means[a], est.innovation(prior, y))
+            self.xhat[a] = est.update(prior, y, self.level[a])
             return False
         if self.rejected[a] >= est.reinit_after:
             self.rejected[a] = 0
-            self.xhat[a] = est.restart(xa, prior[-1])
+            self.xhat[a] = np.concatenate((est.start(xa)[:-1], prior[-1:]))
             return False
         self.rejected[a] += 1
         self.xhat[a] = prior
