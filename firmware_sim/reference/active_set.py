@@ -32,8 +32,11 @@ it). One iteration:
 
 Cycling, which exact arithmetic rules out and rounding does not: a constraint that left W at a
 zero step (its multiplier already zero) and is the next to enter at the same bound (it would have the
-same wrong-signed multiplier again), or an exchange of dependent
-constraints that undoes the previous one, would repeat forever; the solve ends with SOLVER_ERROR.
+same wrong-signed multiplier again), or an exchange of dependent constraints that undoes the
+previous one with W otherwise unchanged in between, would repeat forever; the solve ends with
+SOLVER_ERROR. Any other change of W in between (a constraint in, or out at a partial step) moved
+the plan and raised the dual objective, so an exchange after it that swaps the same pair back is
+progress, not a cycle: the memory of the last exchange is cleared by it.
 
 Drift: W's constraints hold with equality at lam* in exact arithmetic; when a dual feasible lam*
 misses them by more than the primal tolerance per unit of 1 + sum |lam*| (rounding grows with the
@@ -206,7 +209,9 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             f.add(int(i), side, dt(0))
     fresh, refactorizations, it = True, 0, 0
     pending, pending_side, pending_lam = -1, 0, dt(0)
-    zero_out, swap_in, swap_out = None, None, None   # (row, side) the last zero step and exchange removed / added
+    # (row, side) the last zero step removed, and the last exchange added / removed (while W is
+    # otherwise unchanged since)
+    zero_out, swap_in, swap_out = None, None, None
     while True:
         if it >= cap:
             return _result(st.MAX_ITER, it, f, nc, dt, qp, p, refactorizations)
@@ -246,6 +251,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             for q in range(k):
                 f.lam[q] = f.lam[q] + alpha * (lam_star[q] - f.lam[q])
             zero_out = (f.W[block], f.side[block]) if alpha == 0 else None
+            swap_in = swap_out = None
             f.remove(block)
             fresh = False
             continue
@@ -294,7 +300,9 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         if (i, side) == zero_out:   # back in at once, at the same bound, after leaving at a zero step
             return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
         fresh, zero_out = False, None
-        if not f.add(i, side, dt(0)):
+        if f.add(i, side, dt(0)):
+            swap_in = swap_out = None
+        else:
             pending, pending_side, pending_lam = i, side, dt(0)
 
 
