@@ -30,6 +30,11 @@ import numpy as np
 
 from .mpc_qp import MpcQp
 
+# Steps of iterative refinement in the solver's final check, the residual compensated (twice the
+# working precision): from the Gram factor's solution each step gains the digits its condition
+# leaves (the second gains little in double, up to 2x on the largest float error on x/y).
+REFINE_STEPS = 2
+
 
 @dataclass(frozen=True, eq=False)
 class ActiveSetQp:

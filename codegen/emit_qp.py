@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .active_set import REFINE_STEPS
 from .config import AXES
 from .design import Design
 from .output import c_number
@@ -46,7 +47,7 @@ def qp_context(d: Design, real: str) -> dict:
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),
                 max_nc=max(a["nc"] for a in axes), max_nt=max(a["nt"] for a in axes), primal_tol=c_number(tol.primal, real),
                 dual_tol=c_number(tol.dual, real), pivot_tol=c_number(tol.pivot, real),
-                inf=c_number(np.inf, real))
+                inf=c_number(np.inf, real), refine_steps=REFINE_STEPS)
 
 
 def write_qp(d: Design, out: Path, real: str, env) -> None:

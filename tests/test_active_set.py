@@ -305,4 +305,4 @@ def test_generated_c_compiles_clean_and_uses_no_heap(as_trees, which, tmp_path):
                    check=True)
     undefined = subprocess.run(["nm", "-u", str(tmp_path / "all.o")], check=True, capture_output=True, text=True).stdout
     assert {line.split()[-1] for line in undefined.splitlines() if line.strip()} <= {
-        "memset", "memcpy", "fmodf", "fmod", "fabsf", "fabs", "sqrtf", "sqrt"}
+        "memset", "memcpy", "fmodf", "fmod", "fabsf", "fabs", "sqrtf", "sqrt", "fmaf", "fma"}

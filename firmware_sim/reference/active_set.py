@@ -54,7 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from quadmpc.codegen import status as st
-from quadmpc.codegen.active_set import ActiveSetQp
+from quadmpc.codegen.active_set import REFINE_STEPS, ActiveSetQp
 
 DTYPES = {"float": np.float32, "double": np.float64}
 
@@ -177,18 +177,21 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     dt = DTYPES[real]
     tol = qp.tolerances[real]
     primal_tol, dual_tol = dt(tol.primal), dt(tol.dual)
-    ulps = dt(4) * np.finfo(dt).eps          # a row's value is known to a few ulps of its terms
 
-    def slack_tol(bound, w_size):
-        """The violation a row may keep at its bound: the primal tolerance and the ulps of the terms
-        of m_i' w - bound (|bound| and w_size = sum |w_j|, |m_i| = 1)."""
-        return primal_tol + ulps * (abs(bound) + w_size)
+    def refine(x: list):
+        """REFINE_STEPS steps of refinement of the multipliers x + lam_lo of W (x in place); the
+        low parts lam_lo and the plan (w, w_lo)."""
+        lam_lo = np.zeros(k, dtype=dt)
+        for _ in range(REFINE_STEPS):
+            w, w_lo = _plan(f.W, x, lam_lo, M, dt)
+            delta = f.solve(list(_residuals(M, f.W, np.array(b, dtype=dt), w, w_lo, dt)))
+            for q in range(k):
+                x[q], t = _two_sum(x[q], delta[q])
+                lam_lo[q] = lam_lo[q] + t
+        return (lam_lo, *_plan(f.W, x, lam_lo, M, dt))
 
-    def misses(w):
-        w_size = dt(0)
-        for x in w:
-            w_size = w_size + abs(x)
-        return w_size, any(abs(e) > slack_tol(bq, w_size) for e, bq in zip(_residual(M, f.W, b, w), b))
+    def misses(w, w_lo):
+        return bool(np.any(np.abs(_residuals(M, f.W, np.array(b, dtype=dt), w, w_lo, dt)) > primal_tol))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
     G, M = qp.G.astype(dt), qp.M.astype(dt)
@@ -209,6 +212,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             f.add(int(i), side, dt(0))
     fresh, refactorizations, it = True, 0, 0
     pending, pending_side, pending_lam = -1, 0, dt(0)
+    unvouched = False
     # (row, side) the last zero step removed, and the last exchange added / removed (while W is
     # otherwise unchanged since)
     zero_out, swap_in, swap_out = None, None, None
@@ -241,6 +245,9 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             continue
         b = [hi[i] if s > 0 else lo[i] for i, s in zip(f.W, f.side)]
         lam_star = f.solve(b)
+        if unvouched:      # a row in on the unit rows' values, below what the Gram factor resolves
+            refine(lam_star)
+            unvouched = False
         alpha, block = None, -1
         for q in range(k):
             if f.side[q] * lam_star[q] < -dual_tol:
@@ -275,28 +282,23 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             # rows these values cannot vouch for (within 2 trust of a bound) are checked on the unit rows
             inw = set(f.W)
             near = [r for r in range(nc) if r not in inw and (hi[r] - y[r] < trust + trust or y[r] - lo[r] < trust + trust)]
-            w = _plan(f, M, nz, dt)
-            delta = f.solve(_residual(M, f.W, b, w))
-            f.lam = [f.lam[q] + delta[q] for q in range(k)]
-            w = _plan(f, M, nz, dt)
-            w_size, missed = misses(w)
-            if missed:
-                f.lam, w = _qr_solve(M[f.W], b, dt)
-                w_size, missed = misses(w)
-                if missed:
+            lam_lo, w, w_lo = refine(f.lam)
+            if misses(w, w_lo):
+                f.lam = _qr_solve(M[f.W], b, dt)
+                lam_lo, w, w_lo = refine(f.lam)
+                if misses(w, w_lo):
                     return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
-            best = dt(0)
-            for r in near:
-                v = dt(0)
-                row = M[r]
-                for j in range(nz):
-                    v = v + row[j] * w[j]
-                if v - hi[r] > best and v - hi[r] > slack_tol(hi[r], w_size):
-                    best, i, side = v - hi[r], r, 1
-                if lo[r] - v > best and lo[r] - v > slack_tol(lo[r], w_size):
-                    best, i, side = lo[r] - v, r, -1
+            best = primal_tol
+            for r in near:        # a free side (the C's bound +-1e30) is never violated
+                up = -_residuals(M, [r], hi[r:r + 1], w, w_lo, dt)[0] if np.isfinite(hi[r]) else -np.inf
+                low = _residuals(M, [r], lo[r:r + 1], w, w_lo, dt)[0] if np.isfinite(lo[r]) else -np.inf
+                if up > best:
+                    best, i, side = up, r, 1
+                if low > best:
+                    best, i, side = low, r, -1
             if i < 0:
-                return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations)
+                return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations, lam_lo)
+            unvouched = True
         if (i, side) == zero_out:   # back in at once, at the same bound, after leaving at a zero step
             return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
         fresh, zero_out = False, None
@@ -317,22 +319,49 @@ def _most_violated(y, lo, hi, W: list, tol) -> tuple[int, int]:
     return (j // 2, 1 if j % 2 == 0 else -1) if both[j] > tol else (-1, 0)
 
 
-def _residual(M: np.ndarray, W: list, b: list, w: np.ndarray) -> list:
-    """b[q] - m_{W[q]}' w, q in W: how far the plan misses W's equations."""
-    out = []
-    for q, i in enumerate(W):
-        s = b[q]
-        row = M[i]
-        for j in range(len(w)):
-            s = s - row[j] * w[j]
-        out.append(s)
-    return out
+def _two_sum(a, b):
+    """(s, e) with a + b = s + e exactly (Knuth's TwoSum), in the real type of a and b (scalars or
+    arrays)."""
+    s = a + b
+    z = s - a
+    return s, (a - (s - z)) + (b - z)
 
 
-def _qr_solve(MW: np.ndarray, b: list, dt) -> tuple[list, np.ndarray]:
-    """(lam, w) of the working set's equations M[W] w = b, w = -M[W]' lam, by the Householder QR of
-    M[W]' = Q R (k columns, from scratch): R' u = b, w = Q [u; 0], R lam = -u. Its accuracy goes
-    with the condition of M[W], where the Gram factor's goes with its square."""
+def _two_prod(a, b, dt):
+    """(p, e) with a b = p + e exactly: e the rounding error of p = a b, which the C takes from a
+    fused multiply-add, fma(a, b, -p). Here in float from the exact double product, in double by
+    Dekker's product of Veltkamp's halves (exact in any IEEE arithmetic, so the same bits)."""
+    p = a * b
+    if dt is np.float32:
+        return p, (np.multiply(a, b, dtype=np.float64) - p.astype(np.float64)).astype(dt)
+    a1, a2 = _split(a)
+    b1, b2 = _split(b)
+    return p, a2 * b2 - (((p - a1 * b1) - a2 * b1) - a1 * b2)
+
+
+def _split(a):
+    """a = hi + lo, each with half of double's 53 significant bits (Veltkamp)."""
+    c = 134217729.0 * a           # 2^27 + 1
+    hi = c - (c - a)
+    return hi, a - hi
+
+
+def _residuals(M: np.ndarray, rows: list, b: np.ndarray, w: np.ndarray, w_lo: np.ndarray, dt) -> np.ndarray:
+    """b[q] - M[rows[q]] (w + w_lo) for every q, compensated (the C's row_residual: the terms in
+    column order, a zero entry, which the C's sparse row skips, changing nothing)."""
+    s, c = b.copy(), np.zeros(len(rows), dtype=dt)
+    R = M[rows]
+    for j in range(M.shape[1]):
+        pr, e = _two_prod(R[:, j], w[j], dt)
+        s, t = _two_sum(s, -pr)
+        c = c + ((t - e) - R[:, j] * w_lo[j])
+    return s + c
+
+
+def _qr_solve(MW: np.ndarray, b: list, dt) -> list:
+    """lam of the working set's equations M[W] w = b, w = -M[W]' lam, by the Householder QR of
+    M[W]' = Q R (k columns, from scratch): R' u = b, R lam = -u. Its accuracy goes with the
+    condition of M[W], where the Gram factor's goes with its square."""
     k, nz = MW.shape
     A = [MW[q].copy() for q in range(k)]          # column q of M[W]'
     vtv, rdiag = [], []
@@ -364,44 +393,42 @@ def _qr_solve(MW: np.ndarray, b: list, dt) -> tuple[list, np.ndarray]:
         for j in range(q):
             s = s - A[q][j] * u[j]
         u.append(s / rdiag[q])
-    w = np.zeros(nz, dtype=dt)
-    for q in range(k):
-        w[q] = u[q]
-    for j in range(k - 1, -1, -1):
-        v = A[j]
-        s = dt(0)
-        for i in range(j, nz):
-            s = s + v[i] * w[i]
-        s = (s + s) / vtv[j]
-        for i in range(j, nz):
-            w[i] = w[i] - s * v[i]
     lam = [dt(0)] * k
     for q in range(k - 1, -1, -1):
         s = u[q]
         for j in range(q + 1, k):
             s = s - A[j][q] * lam[j]
         lam[q] = s / rdiag[q]
-    return [-x for x in lam], w
+    return [-x for x in lam]
 
 
-def _plan(f: _Factor, M: np.ndarray, nz: int, dt) -> np.ndarray:
-    """w = -M[W]' lam (nz,)."""
-    w = np.zeros(nz, dtype=dt)
-    for q in range(len(f.W)):
-        w = w - f.lam[q] * M[f.W[q]]
-    return w
+def _plan(W: list, lam: list, lam_lo: np.ndarray, M: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
+    """(w, w_lo) (nz,) with w + w_lo = -M[W]' (lam + lam_lo), compensated as the C's plan()."""
+    nz = M.shape[1]
+    w, w_lo = np.zeros(nz, dtype=dt), np.zeros(nz, dtype=dt)
+    for q, i in enumerate(W):
+        pr, e = _two_prod(lam[q], M[i], dt)
+        w, t = _two_sum(w, -pr)
+        w_lo = w_lo + ((t - e) - lam_lo[q] * M[i])
+    return w, w_lo
 
 
 def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, p: np.ndarray,
-            refactorizations: int) -> Solution:
+            refactorizations: int, lam_lo: np.ndarray | None = None) -> Solution:
+    """lam_lo: the low parts of the multipliers of the final check (SOLVED), else zero."""
     signs = np.zeros(nc)
     lam = np.zeros(nc)
-    z0 = dt(qp.f0c)
+    lam_lo = np.zeros(len(f.W), dtype=dt) if lam_lo is None else lam_lo
+    z0, lo = dt(qp.f0c), dt(0)      # z0 = f0c + f0 . p + g[W] . (lam + lam_lo), compensated
     f0, g = qp.f0.astype(dt), qp.g.astype(dt)
     for j in range(qp.nt):
-        z0 = z0 + f0[j] * p[j]
+        pr, e = _two_prod(f0[j], p[j], dt)
+        z0, t = _two_sum(z0, pr)
+        lo = lo + (t + e)
     for q, i in enumerate(f.W):
         signs[i] = f.side[q]
         lam[i] = f.lam[q]
-        z0 = z0 + f.lam[q] * g[i]
-    return Solution(status, it, float(z0), signs, lam, refactorizations)
+        pr, e = _two_prod(f.lam[q], g[i], dt)
+        z0, t = _two_sum(z0, pr)
+        lo = lo + ((t + e) + lam_lo[q] * g[i])
+    return Solution(status, it, float(z0 + lo), signs, lam, refactorizations)
