@@ -12,16 +12,19 @@ it). One iteration:
   iterate; the plan w = -M[W]' lam* then holds every constraint of W with equality, and the others'
   values M w = -G[:, W] lam* say which is violated most. If one is violated by more than the primal
   tolerance per unit of 1 + sum |lam*| (what those values are accurate to), it is added. If none is,
-  lam* takes one step of iterative refinement on the unit rows (the residual b[W] - M[W] w, solved
-  with the same factorization). If the plan still misses W's equations by more than the primal
-  tolerance (and the few ulps of the terms of m_i' w - b: 4 eps (|b| + sum |w_j|)) (the Gram matrix squares the
-  condition of M[W], so an ill-conditioned working set can
-  lose all its digits in float), lam and w come from a Householder QR of M[W]' from scratch, whose
-  accuracy goes with the condition itself; if even that misses them, the solve ends with
-  SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that of a
-  bound) are checked again on the unit rows, m_i' w, which does not lose the digits -G[:, W] lam*
-  loses to large multipliers: the plan is optimal if they hold to the primal tolerance, else the
-  most violated one is added. If lam* is not
+  the final check: lam* takes REFINE_STEPS steps of iterative refinement on the unit rows (the
+  residual b[W] - M[W] w, solved with the same factorization) in twice the working precision: the
+  multipliers as hi + lo parts, the plan and the residuals compensated (_two_sum, _two_prod; in
+  float a soft working set's multipliers sum to 1e3, and a plan formed from them in the working
+  precision is off by eps sum |lam|). If the plan still misses W's equations by more than the
+  primal tolerance (the Gram matrix squares the condition of M[W], so an ill-conditioned working
+  set can lose all its digits in float), lam comes from a Householder QR of M[W]' from scratch,
+  whose accuracy goes with the condition itself, refined the same way; if even that misses them,
+  the solve ends with SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that
+  of a bound) are checked again on that plan, which does not lose the digits -G[:, W] lam* loses to
+  large multipliers: the plan is optimal if they hold to the primal tolerance (its z0 compensated
+  too), else the most violated one is added, and the next lam* is refined the same way before its
+  signs decide (the Gram values do not resolve that row's violation). If lam* is not
   dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
   constraint leaves W.
 - a constraint whose new pivot is below the pivot tolerance (or with nz constraints in W already)
@@ -177,6 +180,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     dt = DTYPES[real]
     tol = qp.tolerances[real]
     primal_tol, dual_tol = dt(tol.primal), dt(tol.dual)
+    ulps = dt(4) * np.finfo(dt).eps          # a few ulps
 
     def refine(x: list):
         """REFINE_STEPS steps of refinement of the multipliers x + lam_lo of W (x in place); the
@@ -191,7 +195,13 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         return (lam_lo, *_plan(f.W, x, lam_lo, M, dt))
 
     def misses(w, w_lo):
-        return bool(np.any(np.abs(_residuals(M, f.W, np.array(b, dtype=dt), w, w_lo, dt)) > primal_tol))
+        """Whether the plan misses one of W's equations by more than the primal tolerance and a
+        few ulps of |b| and the plan's size (what the refinement reaches is relative to it)."""
+        size = dt(0)
+        for x in w:
+            size = size + abs(x)
+        bw = np.array(b, dtype=dt)
+        return bool(np.any(np.abs(_residuals(M, f.W, bw, w, w_lo, dt)) > primal_tol + ulps * (np.abs(bw) + size)))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
     G, M = qp.G.astype(dt), qp.M.astype(dt)
