@@ -28,22 +28,26 @@ from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback,
 
 SAMPLES = 2000
 # Measured on 1e5 samples per axis (results/bench_qp_samples.json, the soft-constrained default):
-# the double build's plan within 4.4e-10 of DAQP's (x; 1e-11 and below elsewhere), 11 of
-# 1e5 x solves end with SOLVER_ERROR; the float build's error p95 8e-4 on x/y (their working sets at
-# l2 = 3e5 are ill-conditioned: multipliers up to 7e4), 2.6e-6 on z and 5.7e-7 on yaw, its largest
-# 7e-2 / 3e-5 / 1.4e-4; 0.5% of the float x/y solves fail (fallback). The bounds below leave a factor
+# the double build's plan within 1.6e-11 of DAQP's (x/y; 1e-12 and below elsewhere), every solve
+# solved; the float build's error p95 2.4e-4 on x/y (their working sets at l2 = 3e5 are
+# ill-conditioned: multipliers up to 7e4), 2.0e-6 on z and 3.5e-7 on yaw, its largest 3.5e-2 /
+# 3.1e-5 / 7.0e-5; 0.04 % of the float x/y solves fail (fallback). The bounds below leave a factor
 # of 2-3.
 DOUBLE_TOL = 1e-9
-FLOAT_P95 = {"x": 2e-3, "y": 2e-3, "z": 1e-5, "yaw": 2e-6}
-FLOAT_MAX = {"x": 0.2, "y": 0.2, "z": 1e-4, "yaw": 5e-4}
-FLOAT_SOLVED = {"x": 0.99, "y": 0.99, "z": 0.999, "yaw": 0.999}
-# The flight profile's x/y (l2 = 1e3), measured on 1e5 samples (the "flight" rows): float p95 2.0e-5,
-# largest 1.1e-2 (x) and 1.3e-2 (y) cold, 99.93 % and 99.91 % solved; double within 6.2e-11, 99.9 %.
-# The bounds leave a factor of 2-3 (l2 = 3e5 breaks the p95 bound 16-fold), the solved fractions room
-# for SAMPLES draws.
-FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 5e-5}
-FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 3e-2}
-FLIGHT_SOLVED = {"double": 0.998, "float": 0.997}
+FLOAT_P95 = {"x": 6e-4, "y": 6e-4, "z": 5e-6, "yaw": 1e-6}
+FLOAT_MAX = {"x": 0.1, "y": 0.1, "z": 1e-4, "yaw": 2e-4}
+FLOAT_SOLVED = {"x": 0.998, "y": 0.998, "z": 0.999, "yaw": 0.999}
+# The flight profile's x/y (l2 = 1e3), measured on 1e5 cold samples per axis (the "flight" rows):
+# every solve solved in both builds; double within 6.2e-11; float p95 8.1e-6, largest 2.4e-3 (x) and
+# 1.3e-3 (y), the first input z0 within 1.1e-4 (p95 6e-7). Before the final check was compensated
+# and the exchange rule scoped (issue 12): 0.08-0.09 % SOLVER_ERROR in double and float, float p95
+# 2.0e-5, largest 1.3e-2, z0 2.4e-3 (p95 8e-6): on FLIGHT_SAMPLES draws every bound below fails it.
+FLIGHT_SAMPLES = 20_000
+FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 1.6e-5}
+FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 6e-3}
+FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 3e-4}           # largest |z0 - z0*|
+FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-6}
+FLIGHT_SOLVED = {"double": 1.0, "float": 0.9995}
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +124,7 @@ def test_double_build_is_exact_on_random_feasible_parameters(builds, samples, un
     aq = uncapped.axes[axis].active_set
     r = builds["double"].solve(axis, theta)
     ok = r["status"] == st.SOLVED
-    assert ok.mean() >= 0.999
+    assert ok.all()
     assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z)[ok].max() <= DOUBLE_TOL
     assert np.abs(r["z0"] - ex.z[:, 0])[ok].max() <= DOUBLE_TOL
     signs, clear = bench_qp.exact_active_set(aq, theta, ex.z)
@@ -165,17 +169,20 @@ def test_float_build_stays_close(builds, samples, uncapped, axis):
 @pytest.mark.parametrize("axis", ["x", "y"])
 def test_flight_profile_float_build_is_accurate(axis):
     """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
-    well conditioned where 3e5's are not): the float build's plan close to DAQP's and almost every
-    solve solved, cold; the double build still exact."""
+    well conditioned where 3e5's are not), cold: the double build solves every one exactly (no
+    exchange of nearly dependent rows ends it as a cycle), the float build almost every one, its plan
+    and first input close to DAQP's (the compensated final check)."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))
     aq = d.axes[axis].active_set
-    theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(SAMPLES)
+    theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(FLIGHT_SAMPLES)
     for real in ("double", "float"):
         r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta)
         ok = r["status"] == st.SOLVED
-        assert ok.mean() >= FLIGHT_SOLVED[real]
+        assert ok.mean() >= FLIGHT_SOLVED[real], real
         err = np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max(axis=1)[ok]
-        assert err.max() <= FLIGHT_MAX[real] and np.percentile(err, 95) <= FLIGHT_P95[real]
+        assert err.max() <= FLIGHT_MAX[real] and np.percentile(err, 95) <= FLIGHT_P95[real], real
+        e0 = np.abs(r["z0"] - ex.z[:, 0])[ok]
+        assert e0.max() <= FLIGHT_Z0[real] and np.percentile(e0, 95) <= FLIGHT_Z0_P95[real], real
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
