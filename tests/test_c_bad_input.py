@@ -26,15 +26,10 @@ def ctl(request):
     """The float build with either QP solver ([qp] solver): the same API, the same answers to bad input."""
     c = CController(generated_dir(load_config(overrides={"qp": {"solver": request.param}}), "float"))
     c.reset()
-    _DESIGN["input_tol"] = INPUT_TOL if request.param == "osqp" else ACTIVE_SET_FLOAT_INPUT_TOL
     return c
 
 
 _DESIGN = {}
-# The float active set solves the soft x/y QPs less accurately than OSQP's residual (README, "The
-# QP solver": 7e-2 at worst on 1e5 sampled QPs): measured 2.9e-4 beyond the box in the first
-# solved step after a 1 rad roll.
-ACTIVE_SET_FLOAT_INPUT_TOL = 1e-3
 
 
 @pytest.fixture(autouse=True)
@@ -44,12 +39,12 @@ def _design(default_design):
 
 def safe(r):
     """A safe answer, asserted on what the step computed: finite axis inputs inside their boxes
-    (conftest.INPUT_TOL; the float active set's own), rotor commands finite and equal to their unclipped merge (float rounding),
+    (conftest.INPUT_TOL, OSQP's residual; the float active set's compensated first input: measured
+    1.2e-8 beyond its box at most, far states and their recovery), rotor commands finite and equal to their unclipped merge (float rounding),
     so inside [0, 1.5] without the final clip."""
     d = _DESIGN["d"]
     lo, hi = axis_boxes(d)
-    tol = _DESIGN["input_tol"]
-    return bool(np.all(np.isfinite(r.v)) and np.all(r.v >= lo - tol) and np.all(r.v <= hi + tol)
+    return bool(np.all(np.isfinite(r.v)) and np.all(r.v >= lo - INPUT_TOL) and np.all(r.v <= hi + INPUT_TOL)
                 and np.all(np.isfinite(r.u)) and np.abs(r.u - merged(d, r.v)).max() <= 1e-6
                 and np.all(r.u >= 0.0) and np.all(r.u <= 1.5))
 
