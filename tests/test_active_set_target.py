@@ -13,7 +13,7 @@ from quadmpc.firmware_sim.target import toolchain as tools
 pytestmark = pytest.mark.target
 
 RAM_TARGET = 32 * 1024          # bytes: .data + .bss + measured stack (issue 12)
-MEDIAN_TARGET = 100_000         # instructions per step at the median (issue 12; measured 92 k; the goal: 60 k)
+MEDIAN_TARGET = 100_000         # instructions per step at the median (issue 12; measured 93 k; the goal: 60 k)
 
 
 @pytest.fixture(scope="module")
