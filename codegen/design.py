@@ -228,7 +228,9 @@ def to_json(d: Design) -> dict:
                 "kind": ax.estimator.kind, "states": list(ax.sub.states) + ["d"], "d_max": ax.d_max,
                 "A": _list(ax.estimator.Aa), "B": _list(ax.estimator.Ba), "C": _list(ax.estimator.Ca),
                 "L": _list(ax.estimator.L), "posterior_sigma": _list(ax.estimator.posterior_sigma),
-                "innovation_sigma": _list(ax.estimator.innovation_sigma)},
+                "innovation_sigma": _list(ax.estimator.innovation_sigma),
+                "rate_L": _list(ax.estimator.rate_L) if ax.estimator.levels else [],
+                "rate_threshold": _list(ax.estimator.rate_threshold) if ax.estimator.levels else []},
         }
     return {
         "config_hash": d.config.hash,

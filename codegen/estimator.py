@@ -30,14 +30,15 @@ leaves no steady offset in x, y and yaw either, not only in z.
 
 Rate-noise adaptation (axes whose first state is a body rate: x, y, yaw): the filter also holds the
 stationary gains for the rate sensor's sigma times 2, 4, .. 2^k (rate_L). Each good sample updates
-the running mean of the squared rate innovation, var+ = (1 - forgetting) var + forgetting e_rate^2,
+a running mean of half the squared change of the rate innovation, var+ = (1 - forgetting) var +
+forgetting (e_k - e_k-1)^2 / 2 (white noise counts in full, a slowly varying model error hardly),
 and the gain of the highest level whose predicted rate innovation variance var exceeds
-(rate_threshold[j]: level j + 1's) updates the estimate; the gyro stays trusted until it is clearly
-noisier than designed (the mismatched plant inflates the nominal innovations by up to 1.3x). A noisy gyro is then
-not followed: the rate comes from the angle and the model. The guard (x and y): while the running
-mean of the output's (position's) squared innovation exceeds guard_variance, every sensor is noisier
-than designed, the angle cannot stand in for the rate, and the nominal gain stays. Left open: the first sample is believed whole (the steady-state gains have no initial covariance), so
-with a noisy gyro its error, propagated, is taken up by d before the angles expose it.
+(rate_threshold[j]: level j + 1's) updates the estimate. A noisy gyro is then not followed: the
+rate comes from the angle and the model. The guard (x and y): while the running mean of the
+output's (position's) squared innovation exceeds guard_variance, every sensor is noisier than
+designed, the angle cannot stand in for the rate, and the nominal gain stays. Left open: the first
+sample is believed whole (the steady-state gains have no initial covariance), so with a noisy gyro
+its error, propagated, is taken up by d before the angles expose it.
 """
 from __future__ import annotations
 
