@@ -41,7 +41,7 @@ demo: generate
 # a quicker look at the first runs of each: make campaign RUNS=200
 CAMPAIGNS ?= $(sort $(basename $(notdir $(wildcard campaigns/*.toml))))
 campaign: generate
-	for c in $(CAMPAIGNS); do $(QUADMPC) campaign $$c --out results/campaigns/$$c $(if $(RUNS),--runs $(RUNS)) || exit 1; done
+	for c in $(strip $(CAMPAIGNS)); do $(QUADMPC) campaign $$c --out results/campaigns/$$c $(if $(RUNS),--runs $(RUNS)) || exit 1; done
 	$(QUADMPC) campaign-table
 
 # Timing and instruction counts (callgrind needs valgrind: installed from Debian when missing, as
