@@ -102,11 +102,11 @@ def _estimator(config: Config, sub: Subsystem) -> Estimator | None:
     """The axis' estimator, its matrices rounded like every design result (None: kind "observer"
     on an axis other than z)."""
     es, sensors = config.estimator, config.sensors
+    sensor_sigma = np.array([sensors.sigma(s) for s in sub.states])
     if es.kind == "kalman":
-        e = kalman_filter(sub.A, sub.B, np.array([sensors.sigma(s) for s in sub.states]), es.input_sigma,
-                          es.disturbance_sigma)
+        e = kalman_filter(sub.A, sub.B, sensor_sigma, es.input_sigma, es.disturbance_sigma)
     elif sub.name == "z":
-        e = output_observer(sub.A, sub.B, sub.C, config.observer.poles, sensors.sigma(sub.states[sub.output]),
+        e = output_observer(sub.A, sub.B, sub.C, config.observer.poles, sensor_sigma[sub.output],
                             es.input_sigma, es.disturbance_sigma)
     else:
         return None
@@ -118,14 +118,16 @@ def _estimator(config: Config, sub: Subsystem) -> Estimator | None:
                     es.reinit_after)
     if es.kind != "kalman" or not es.rate_levels or sub.states[0] not in ("wx", "wy", "wz"):
         return est
-    # the gains at the rate sigma x 2^j, and their predicted rate innovation variances
-    sensor_sigma = np.array([sensors.sigma(s) for s in sub.states])
-    banks = [kalman_filter(sub.A, sub.B, np.where(np.arange(len(sub.states)) == 0, 2.0 ** j, 1.0) * sensor_sigma,
-                           es.input_sigma, es.disturbance_sigma) for j in range(es.rate_levels + 1)]
-    s_rate = np.array([b.innovation_sigma[0] for b in banks])
+    # the gains at the rate sigma x 2^j, j >= 1 (e is j = 0), and their predicted rate innovation variances
+    scale = np.ones(len(sub.states))
+    banks = []
+    for j in range(1, es.rate_levels + 1):
+        scale[0] = 2.0 ** j
+        banks.append(kalman_filter(sub.A, sub.B, scale * sensor_sigma, es.input_sigma, es.disturbance_sigma))
     guard_row = sub.output if sub.velocity != 0 else -1      # yaw: its output integrates the rate itself
     guard = (es.rate_guard_sigmas * sigma[guard_row]) ** 2 if guard_row >= 0 else np.inf
-    return replace(est, rate_L=r(np.array([b.L for b in banks[1:]])), rate_threshold=r(s_rate[1:] ** 2),
+    return replace(est, rate_L=r(np.array([b.L for b in banks])),
+                   rate_threshold=r(np.array([b.innovation_sigma[0] for b in banks]) ** 2),
                    forgetting=es.rate_forgetting, guard_row=guard_row, guard_variance=float(r(guard)))
 
 
