@@ -6,28 +6,20 @@ Scenario: t1_all on the flight profile (configs/flight.toml), the plant's state 
 §7's nominal noise, ten times that, or with its rates at the stress level (0.2 rad/s, 40x the
 designed sigma).
 """
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import SCENARIOS
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
-from quadmpc.codegen.model import IDX
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 from quadmpc.firmware_sim.loop.plant import Plant
 from quadmpc.firmware_sim.loop.scenario import load_scenario
+from quadmpc.firmware_sim.loop.sensors import Noise, measurement_error
 from quadmpc.firmware_sim.reference.linear import ReferenceController
 
-NOMINAL = {"rate": 0.005, "angle": 0.003, "velocity": 0.02, "position": 0.01}
-GROUP = {"w": "rate", "r": "angle", "p": "angle", "y": "angle", "v": "velocity"}
-
-
-def sigma(scale: float = 1.0, rate: float | None = None) -> np.ndarray:
-    """(12,) noise sigma per state: SPEC §7's nominal times `scale`, the rates at `rate` if given."""
-    s = np.zeros(12)
-    for name, i in IDX.items():
-        group = "position" if name in ("px", "py", "pz") else GROUP[name[0]]
-        s[i] = rate if group == "rate" and rate is not None else scale * NOMINAL[group]
-    return s
+NOMINAL = Noise(rate=0.005, angle=0.003, velocity=0.02, position=0.01)     # SPEC §7
 
 
 @pytest.fixture(scope="module")
@@ -35,19 +27,19 @@ def flight():
     return design(load_config("flight"))
 
 
-def lockstep(d, s: np.ndarray, steps: int = 50, seed: int = 3):
-    """The twin flies t1_all with the measured state noisy (sigma s (12,)); the C double build
-    gets the same measurements. Rows: (twin result, C result, twin levels per axis)."""
+def lockstep(d, noise: Noise, steps: int = 50):
+    """The twin flies t1_all with the measured state noisy (`noise`, as a scenario's [noise]);
+    the C double build gets the same measurements. Rows: (twin result, C result, twin levels per axis)."""
     sc = load_scenario(SCENARIOS / "t1_all.toml")
     py, c = ReferenceController(d), CController(generated_dir(d.config, "double"))
     py.reset()
     c.reset()
     plant, x = Plant(d.config.plant, d.config.Ts), sc.x0_vector()
-    rng = np.random.default_rng(seed)
+    err = measurement_error(noise, (), d.config.Ts, steps)
     rows = []
     for k in range(steps):
         ref = sc.reference(k * d.config.Ts)
-        xm = x + s * rng.standard_normal(12)
+        xm = x + err[k]
         rp, rc = py.step(xm, ref), c.step(xm, ref)
         rows.append((rp, rc, dict(py.level)))
         x = plant.step(x, rp.u)
@@ -58,9 +50,9 @@ def test_noisy_gyro_raises_the_level_and_the_c_takes_the_twins_steps(flight):
     """Rates at 0.2 rad/s: x, y and yaw move to a gain for a noisier gyro within 2 s and fly the
     top levels (the predicted rate innovation at level 5 is 0.11 rad/s, the measured noise 0.2);
     the C double build has the twin's statuses, iterations and axis inputs (1e-6) at every step,
-    so it chose the same levels. (This draw's first sample kicks x off, one of the 27 % of the
+    so it chose the same levels. (This draw's first sample kicks x off, one of the 30 % of the
     campaign's runs that do not recover: tests/test_holds_up.py pins runs that do.)"""
-    rows = lockstep(flight, sigma(rate=0.2))
+    rows = lockstep(flight, dataclasses.replace(NOMINAL, rate=0.2, seed=3))
     for a in ("x", "y", "yaw"):
         assert min(k for k, (_, _, lv) in enumerate(rows) if lv[a] >= 4) <= 10, a
         assert np.median([lv[a] for _, _, lv in rows[10:]]) >= 5, a
@@ -78,7 +70,7 @@ def test_every_sensor_noisy_holds_the_nominal_gain_on_x_and_y(flight):
     """Ten times the nominal noise on every sensor: the angles are no better than the gyro, so x
     and y keep the nominal gain (their position innovations run above 4 sigma: the guard) on
     most steps, where yaw, unguarded, adapts; the C double build takes the twin's steps."""
-    rows = lockstep(flight, sigma(10.0))
+    rows = lockstep(flight, Noise(seed=3, rate=0.05, angle=0.03, velocity=0.2, position=0.1))
     for a in ("x", "y"):
         assert np.mean([lv[a] == 0 for _, _, lv in rows[5:]]) >= 0.8, a
     assert np.median([lv["yaw"] for _, _, lv in rows[5:]]) >= 2
@@ -88,5 +80,5 @@ def test_nominal_noise_keeps_the_nominal_gain(flight):
     """SPEC §7's nominal noise on the mismatch-free plant: the gyro is as designed, every update
     of every axis uses the nominal gain (level 0) after the first second (the start transient of
     T1's step may briefly lift it)."""
-    rows = lockstep(flight, sigma())
+    rows = lockstep(flight, dataclasses.replace(NOMINAL, seed=3))
     assert all(lv[a] == 0 for _, _, lv in rows[5:] for a in lv)
