@@ -36,9 +36,10 @@ and the gain of the highest level whose predicted rate innovation variance var e
 (rate_threshold[j]: level j + 1's) updates the estimate. A noisy gyro is then not followed: the
 rate comes from the angle and the model. The guard (x and y): while the running mean of the
 output's (position's) squared innovation exceeds guard_variance, every sensor is noisier than
-designed, the angle cannot stand in for the rate, and the nominal gain stays. Left open: the first
-sample is believed whole (the steady-state gains have no initial covariance), so with a noisy gyro
-its error, propagated, is taken up by d before the angles expose it.
+designed, the angle cannot stand in for the rate, and the nominal gain stays. At power-up the rate
+estimate starts at rest: the steady-state gains have no initial covariance, the gyro's noise is
+unknown before any sample, and a noisy first sample believed whole would, propagated, be taken up
+by d before the angles expose it. A start in flight (a handover) believes the first sample.
 """
 from __future__ import annotations
 
@@ -91,11 +92,14 @@ class Estimator:
         """Rate-noise levels beyond the nominal gain (0: no adaptation)."""
         return 0 if self.rate_L is None else len(self.rate_L)
 
-    def start(self, x: np.ndarray) -> np.ndarray:
-        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped."""
+    def start(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
+        """The first estimate, from a measured state x (n,): d = 0, an angle wrapped; at_rest
+        (power-up) and with rate adaptation, the rate (state 0) zero."""
         xa = np.concatenate((x, [0.0]))
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])
+        if at_rest and self.levels:
+            xa[0] = 0.0
         return xa
 
     def running_means(self) -> np.ndarray:

@@ -2,7 +2,9 @@
 the runner, and what one step returns.
 
     controller.reset() -> None
-        Forget everything from a previous run (estimator state, warm starts).
+        Forget everything from a previous run (estimator state, warm starts): power-up, the vehicle
+        at rest. The linear MPCs (twin, host C, target) also take reset(in_flight=True): a vehicle
+        already flying, its first measurement believed whole (quad_mpc_init_in_flight).
     controller.set_estimator(enabled: bool) -> None
         Switch the offset-free disturbance estimate on or off; called once per run, after reset().
     controller.step(x: np.ndarray (12,), ref: np.ndarray (4,)) -> StepResult

@@ -106,6 +106,7 @@ def test_state_far_outside_the_feasible_set(ctl, state, value):
     (Yaw and z have no state constraints: a far yaw is just a turn, which must solve.)"""
     x = HOVER.copy()
     x[IDX[state]] = value
+    ctl.reset(in_flight=True)                # a vehicle flying in that state: its rate believed
     r = ctl.step(x, REF0)
     assert safe(r)
     axis = STATE_AXIS[state]

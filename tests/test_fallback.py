@@ -119,8 +119,8 @@ def test_c_fallback_equals_python(default_design):
         for xa in _random_states(ax, rng, 120):
             x = np.zeros(12)
             x[list(ax.sub.index)] = xa
-            py.reset()
-            c.reset()
+            py.reset(in_flight=True)        # a vehicle flying at xa: its rates believed
+            c.reset(in_flight=True)
             rp, rc = py.step(x, ref), c.step(x, ref)
             assert list(rp.status) == list(rc.status)
             assert np.abs(rp.v - rc.v).max() <= 1e-9, (a, xa, rp.v, rc.v)

@@ -1,9 +1,9 @@
 /*
  * fuzz_linear.c - libFuzzer target of the generated linear MPC (quad_mpc.h), any QP backend.
  *
- * One input is a sequence of calls (fuzz_decode.h): quad_mpc_init, quad_mpc_set_estimator with any
- * int, and quad_mpc_step with 16 decoded reals, sometimes with info = NULL. Every call's output is
- * checked against the documented semantics of quad_mpc.h:
+ * One input is a sequence of calls (fuzz_decode.h): quad_mpc_init or quad_mpc_init_in_flight,
+ * quad_mpc_set_estimator with any int, and quad_mpc_step with 16 decoded reals, sometimes with
+ * info = NULL. Every call's output is checked against the documented semantics of quad_mpc.h:
  *   - u is finite and inside [QUAD_MPC_U_MIN, QUAD_MPC_U_MAX];
  *   - each axis status is a documented code; BAD_INPUT exactly when one of the axis' states or
  *     its reference is non-finite or beyond its plausibility bound (fuzz_limits.h, from [limits]);
@@ -83,6 +83,9 @@ static void call(fuzz_reader *r, unsigned op, void *out)
     if (op < 8) {
         rec->kind = 1;
         begin();
+        if (op >= 4) {
+            quad_mpc_init_in_flight();            /* a handover's restart: the same checks hold */
+        }
     } else if (op < 16) {
         rec->kind = 2;
         quad_mpc_set_estimator((int)op - 12);     /* any int: nonzero means on */

@@ -123,8 +123,8 @@ class CController:
         self._u = np.zeros(4, dtype=self.dtype)
         self.reset()
 
-    def reset(self) -> None:
-        self.module.lib.quad_mpc_init()
+    def reset(self, in_flight: bool = False) -> None:
+        (self.module.lib.quad_mpc_init_in_flight if in_flight else self.module.lib.quad_mpc_init)()
 
     def set_estimator(self, enabled: bool) -> None:
         self.module.lib.quad_mpc_set_estimator(1 if enabled else 0)

@@ -106,7 +106,7 @@ class IpoptController:
         handback = self.solved_in_a_row >= prob.settings.handback_after
         if self.linear is not None and (status != st.SOLVED or (self.linear_in_control and not handback)):
             if not self.linear_in_control:
-                self.linear.reset()
+                self.linear.reset(in_flight=True)
                 self.linear.set_estimator(self.estimator)
                 self.linear_in_control = True
             r = self.linear.step(x, ref)

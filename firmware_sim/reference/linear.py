@@ -102,8 +102,11 @@ class ReferenceController:
         self.design = design
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, in_flight: bool = False) -> None:
+        """Back to the start, as the C's quad_mpc_init (power-up: the vehicle at rest) or, in_flight,
+        quad_mpc_init_in_flight (a handover: the first measurement believed whole)."""
         d = self.design
+        self.at_rest = not in_flight
         self.active_set = d.config.qp_solver == "active_set"
         self.solvers = {} if self.active_set else {a: make_solver(d.axes[a].qp, d.axes[a].osqp) for a in AXES}
         for a in self.solvers:
@@ -139,7 +142,7 @@ class ReferenceController:
             return False
         if a not in self.xhat:
             if good:
-                self.xhat[a] = est.start(xa)
+                self.xhat[a] = est.start(xa, self.at_rest)
                 self.means[a] = est.running_means()
             return False
         prior = self.prior[a]

@@ -86,7 +86,7 @@ def counts_at_cap(fw: Firmware, caps, states: np.ndarray, refs: np.ndarray) -> t
     step ran the iterations `caps` (4,: per axis; the NMPC's one count is on all four)."""
     steps, axes = [], []
     with PILController(fw, count_instructions=True) as pil:
-        pil.reset()
+        pil.reset(in_flight=True)           # the posed states whole
         for x, ref in zip(states, refs):
             r = pil.step(x, ref)
             if not (r.iterations == caps).all():
@@ -427,10 +427,10 @@ def hardest_qps(d_uncapped, count: int = HARD_SAMPLES) -> dict:
 
 
 def axis_counts(cfg, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(instructions per axis (4,), iterations (4,)) of the first step after a reset at (x, ref), on
-    the profiling image of config cfg."""
+    """(instructions per axis (4,), iterations (4,)) of the first step after a reset in flight (the
+    state x whole, its rates included) at (x, ref), on the profiling image of config cfg."""
     with PILController(build_firmware(generated_dir(cfg, "float"), profiling=True), count_instructions=True) as pil:
-        pil.reset()
+        pil.reset(in_flight=True)
         r = pil.step(x, ref)
         return np.array(pil.axis_instructions), np.array(r.iterations)
 

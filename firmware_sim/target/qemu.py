@@ -134,8 +134,8 @@ class PILController:
             raise RuntimeError("firmware replied to another command")
         return data
 
-    def reset(self) -> None:
-        self._request(struct.pack("<I", CMD_INIT), 4)
+    def reset(self, in_flight: bool = False) -> None:
+        self._request(struct.pack("<II", CMD_INIT, 1 if in_flight else 0), 4)
 
     def set_estimator(self, enabled: bool) -> None:
         self._request(struct.pack("<II", CMD_ESTIMATOR, 1 if enabled else 0), 4)

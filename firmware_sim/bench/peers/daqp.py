@@ -38,8 +38,8 @@ class TimedOsqp:
 class TimedReference(ReferenceController):
     """The Python reference controller with its OSQP solves timed (osqp_log[axis])."""
 
-    def reset(self) -> None:
-        super().reset()
+    def reset(self, in_flight: bool = False) -> None:
+        super().reset(in_flight)
         self.osqp_log = {a: [] for a in AXES}
         self.solvers = {a: TimedOsqp(s, self.osqp_log[a]) for a, s in self.solvers.items()}
 

@@ -8,7 +8,8 @@
  * PIPE_OUT replies. Every message is a sequence of little-endian 32-bit words, the first one the
  * command:
  *
- *   CMD_INIT       ->  CMD_INIT                        quad_mpc_init() / quad_nmpc_init()
+ *   CMD_INIT f     ->  CMD_INIT                        quad_mpc_init() (f = 0) or quad_mpc_init_in_flight()
+ *                                                     / quad_nmpc_init() / quad_flight_init()
  *   CMD_ESTIMATOR e -> CMD_ESTIMATOR                   quad_mpc_set_estimator(e) (NMPC: none, ignored)
  *   CMD_STEP x[12] ref[4] (float)
  *                  ->  CMD_STEP u[4] (float) codes[4] counts[4] (int) value (float) glitches (int)
@@ -37,8 +38,9 @@ enum { INFO_WORDS = 14 };       /* codes[4] counts[4] value glitches v[4] */
 
 typedef quad_flight_info pil_info;
 
-static void controller_init(void)
+static void controller_init(uint32_t in_flight)
 {
+    (void)in_flight;            /* the linear MPCs restart in flight at every handover */
     quad_flight_init();
 }
 
@@ -65,8 +67,9 @@ static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 
 typedef quad_nmpc_info pil_info;
 
-static void controller_init(void)
+static void controller_init(uint32_t in_flight)
 {
+    (void)in_flight;            /* the NMPC has no estimator */
     quad_nmpc_init();
 }
 
@@ -92,9 +95,13 @@ static void encode_info(const pil_info *info, union word w[INFO_WORDS])
 
 typedef quad_mpc_info pil_info;
 
-static void controller_init(void)
+static void controller_init(uint32_t in_flight)
 {
-    quad_mpc_init();
+    if (in_flight) {
+        quad_mpc_init_in_flight();
+    } else {
+        quad_mpc_init();
+    }
 }
 
 static void controller_set_estimator(uint32_t enabled)
@@ -252,7 +259,7 @@ static void step(int32_t in, int32_t out)
 int main(void)
 {
     int32_t in, out;
-    uint32_t command, enabled, reply[3];
+    uint32_t command, word, reply[3];
 
     SYST_RVR = SYST_MASK;
     SYST_CVR = 0;
@@ -269,12 +276,13 @@ int main(void)
         reply[0] = command;
         switch (command) {
         case CMD_INIT:
-            controller_init();
+            read_exact(in, &word, sizeof word);
+            controller_init(word);
             write_all(out, reply, sizeof reply[0]);
             break;
         case CMD_ESTIMATOR:
-            read_exact(in, &enabled, sizeof enabled);
-            controller_set_estimator(enabled);
+            read_exact(in, &word, sizeof word);
+            controller_set_estimator(word);
             write_all(out, reply, sizeof reply[0]);
             break;
         case CMD_STEP:
