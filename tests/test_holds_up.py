@@ -14,11 +14,11 @@ import pytest
 from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
 
 NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}
-# Not here: t1_noise10x_c, where runs do diverge (README, "Does it hold up?"). t1_rate_noise_c: its
-# first runs end within 1 m with the rate-noise adaptation (all but 1 of the first 14, 146 of the
-# first 200), without it 18 of 1000 did.
-STRESS = ("t1_delay_c", "t1_gust_c", "t1_rotor80_c", "t1_glitch5_c", "t1_glitch20_c", "t1_glitch60_c",
-          "t1_rate_noise_c")
+# Not here: t1_noise10x_c, where runs do diverge (README, "Does it hold up?"). t1_rate_noise_c flies
+# 20: the first 20 hold up only with the rate estimate starting at rest at power-up (runs 14 and 21
+# then had an axis unsolved from step 0) and the rate-noise adaptation (without it 18 of 1000 did).
+STRESS = {"t1_delay_c": 5, "t1_gust_c": 5, "t1_rotor80_c": 5, "t1_glitch5_c": 5, "t1_glitch20_c": 5,
+          "t1_glitch60_c": 5, "t1_rate_noise_c": 20}
 
 
 def records(name: str, n: int) -> list[dict]:
@@ -36,11 +36,11 @@ def test_nominal_noise_and_dispersions_hold_up(name):
         assert m["finite"] and m["unsolved_fraction"] == 0 and m["fallback_count"] == 0, r["index"]
 
 
-@pytest.mark.parametrize("name", STRESS)
+@pytest.mark.parametrize("name", sorted(STRESS))
 def test_no_stress_run_diverges(name):
     # SPEC §7 stress: every run ends within 1 m of its reference, nothing is NaN (measured over the
     # 1000 runs of each, make campaign: final error p99 0.08-0.20 m)
-    for r in records(name, 5):
+    for r in records(name, STRESS[name]):
         m = r["metrics"]
         assert m["finite"], r["index"]
         assert run_final_error(m) < 1.0 and math.isfinite(run_final_error(m)), (r["index"], run_final_error(m))

@@ -50,8 +50,7 @@ def test_noisy_gyro_raises_the_level_and_the_c_takes_the_twins_steps(flight):
     """Rates at 0.2 rad/s: x, y and yaw move to a gain for a noisier gyro within 2 s and fly the
     top levels (the predicted rate innovation at level 5 is 0.11 rad/s, the measured noise 0.2);
     the C double build has the twin's statuses, iterations and axis inputs (1e-6) at every step,
-    so it chose the same levels. (This draw's first sample kicks x off, one of the 30 % of the
-    campaign's runs that do not recover: tests/test_holds_up.py pins runs that do.)"""
+    so it chose the same levels."""
     rows = lockstep(flight, dataclasses.replace(NOMINAL, rate=0.2, seed=3))
     for a in ("x", "y", "yaw"):
         assert min(k for k, (_, _, lv) in enumerate(rows) if lv[a] >= 4) <= 10, a
@@ -82,3 +81,25 @@ def test_nominal_noise_keeps_the_nominal_gain(flight):
     T1's step may briefly lift it)."""
     rows = lockstep(flight, dataclasses.replace(NOMINAL, seed=3))
     assert all(lv[a] == 0 for _, _, lv in rows[5:] for a in lv)
+
+
+@pytest.mark.parametrize("in_flight", [False, True])
+def test_power_up_starts_the_rate_at_rest_a_handover_believes_it(flight, in_flight):
+    """One gyro sample of 0.4 rad/s on every axis (2 sigma of the rate-noise stress) as the first
+    measurement, the vehicle otherwise at hover. At power-up (reset()) the x, y and yaw estimates
+    start with the rate at rest (z has no rate state and starts from its measurement); restarted in
+    flight (a handover, reset(in_flight=True)) every state is the measurement. The C double build
+    gives the twin's axis inputs either way (1e-9), and the two starts command different torques."""
+    x = np.zeros(12)
+    x[:3] = 0.4
+    ref = np.zeros(4)
+    py, c = ReferenceController(flight), CController(generated_dir(flight.config, "double"))
+    py.reset(in_flight=in_flight)
+    c.reset(in_flight=in_flight)
+    rp, rc = py.step(x, ref), c.step(x, ref)
+    for a in ("x", "y", "yaw"):
+        assert py.xhat[a][0] == (0.4 if in_flight else 0.0), a
+    assert np.abs(rp.v - rc.v).max() <= 1e-9
+    other = ReferenceController(flight)
+    other.reset(in_flight=not in_flight)
+    assert np.abs(other.step(x, ref).v[[0, 1, 3]] - rp.v[[0, 1, 3]]).min() > 0.01
