@@ -349,6 +349,15 @@ def _two_prod(a, b, dt):
     return p, a2 * b2 - (((p - a1 * b1) - a2 * b1) - a1 * b2)
 
 
+def _add_product(s, lo, a, b, extra, dt):
+    """(s, lo) with s + lo += a b + extra, compensated as the C's add_product: the product's
+    rounding error and the sum's gathered in lo with extra (a low part's product). A subtraction
+    is the product of -a (the same bits)."""
+    pr, e = _two_prod(a, b, dt)
+    s, t = _two_sum(s, pr)
+    return s, lo + ((t + e) + extra)
+
+
 def _split(a):
     """a = hi + lo, each with half of double's 53 significant bits (Veltkamp)."""
     c = 134217729.0 * a           # 2^27 + 1
@@ -362,9 +371,7 @@ def _residuals(M: np.ndarray, rows: list, b: np.ndarray, w: np.ndarray, w_lo: np
     s, c = b.copy(), np.zeros(len(rows), dtype=dt)
     R = M[rows]
     for j in range(M.shape[1]):
-        pr, e = _two_prod(R[:, j], w[j], dt)
-        s, t = _two_sum(s, -pr)
-        c = c + ((t - e) - R[:, j] * w_lo[j])
+        s, c = _add_product(s, c, -R[:, j], w[j], -(R[:, j] * w_lo[j]), dt)
     return s + c
 
 
@@ -417,9 +424,7 @@ def _plan(W: list, lam: list, lam_lo: np.ndarray, M: np.ndarray, dt) -> tuple[np
     nz = M.shape[1]
     w, w_lo = np.zeros(nz, dtype=dt), np.zeros(nz, dtype=dt)
     for q, i in enumerate(W):
-        pr, e = _two_prod(lam[q], M[i], dt)
-        w, t = _two_sum(w, -pr)
-        w_lo = w_lo + ((t - e) - lam_lo[q] * M[i])
+        w, w_lo = _add_product(w, w_lo, -lam[q], M[i], -(lam_lo[q] * M[i]), dt)
     return w, w_lo
 
 
@@ -432,13 +437,9 @@ def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, p: n
     z0, lo = dt(qp.f0c), dt(0)      # z0 = f0c + f0 . p + g[W] . (lam + lam_lo), compensated
     f0, g = qp.f0.astype(dt), qp.g.astype(dt)
     for j in range(qp.nt):
-        pr, e = _two_prod(f0[j], p[j], dt)
-        z0, t = _two_sum(z0, pr)
-        lo = lo + (t + e)
+        z0, lo = _add_product(z0, lo, f0[j], p[j], dt(0), dt)
     for q, i in enumerate(f.W):
         signs[i] = f.side[q]
         lam[i] = f.lam[q]
-        pr, e = _two_prod(f.lam[q], g[i], dt)
-        z0, t = _two_sum(z0, pr)
-        lo = lo + ((t + e) + lam_lo[q] * g[i])
+        z0, lo = _add_product(z0, lo, f.lam[q], g[i], lam_lo[q] * g[i], dt)
     return Solution(status, it, float(z0 + lo), signs, lam, refactorizations)
