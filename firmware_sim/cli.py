@@ -166,9 +166,11 @@ def cmd_report(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from quadmpc.firmware_sim.bench import linear, nmpc, qp
+    from quadmpc.firmware_sim.bench import certify, linear, nmpc, qp
     from quadmpc.firmware_sim.bench.peers import run as peers
     parts = args.parts.split(",")
+    if "certify" in parts:
+        certify.run()
     if "linear" in parts:
         linear.run()
     if "nmpc" in parts:
@@ -265,7 +267,8 @@ def main(argv=None) -> int:
              config=False)
     p.add_argument("--out", default="report")
     p = verb("bench", cmd_bench, "timing, instruction counts and the peers (results/bench_*.json)", config=False)
-    p.add_argument("--parts", default="linear,nmpc,qp,peers", help="comma-separated subset of linear,nmpc,qp,peers")
+    p.add_argument("--parts", default="linear,nmpc,qp,peers",
+                   help="comma-separated subset of linear,nmpc,qp,peers,certify (certify: not by default)")
     p.add_argument("--samples", type=int, metavar="N",
                    help="qp: feasible parameters sampled per axis (default 1e5, as issue 12 asks)")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "

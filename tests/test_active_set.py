@@ -279,6 +279,34 @@ def test_every_axis_at_its_cap_falls_back(default_design):
     assert np.abs(np.array(v)).min() > 0.01       # every axis commands a move: the fallback is live
 
 
+def test_census_of_compared_dual_steps():
+    """Why the iteration count is not certified over the parameter region (firmware_sim/bench/qp.py,
+    census): on cold z solves of the flight profile the leaving constraint of a dual step is often
+    chosen among two nonzero multipliers (a quadric boundary in theta; measured: 715 of 2000
+    solves), on yaw never (0 of 2000): 200 samples each show at least 10 % and none."""
+    c = bench_qp.census(design(load_config("flight")), count=200, axes=("z", "yaw"))
+    assert c["z"]["with_compared_step"] >= 20 and c["z"]["compared_steps_max"] >= 2
+    assert c["yaw"]["with_compared_step"] == 0
+    assert c["z"]["iterations_max"] > 3 and c["yaw"]["iterations_max"] > 3     # real solves, not trivial
+
+
+def test_certification_regions_give_the_twins_counts():
+    """The certifier (firmware_sim/bench/certify.py) follows the cold yaw solve of the flight profile
+    over its feasible set for 60 passes: at the Chebyshev center of every final region it found,
+    the twin (double, caps lifted) solves with that region's status and iteration count, so its
+    exact-arithmetic mirror takes the solver's decisions. It does not finish in 60 passes (nor in
+    3000: `quadmpc bench --parts certify`)."""
+    from quadmpc.firmware_sim.bench import certify
+    d = design(load_config("flight"))
+    c = certify.certify(d, "yaw", max_nodes=60)
+    assert not c.certified and "passes" in c.why_not and len(c.leaves) >= 10
+    sampler = FeasibleSampler(d, "yaw", seed=0)
+    for H, h, iterations, status in c.leaves:
+        p = certify.center(sampler, H, h)
+        sol = twin.solve(d.axes["yaw"].active_set, sampler.T @ p, real="double", max_iter=10_000)
+        assert (sol.iterations, sol.status) == (iterations, st.SOLVED if status == "solved" else st.SOLVER_ERROR)
+
+
 @pytest.fixture(scope="module")
 def as_trees(tmp_path_factory):
     base = tmp_path_factory.mktemp("as")

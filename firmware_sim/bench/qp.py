@@ -16,6 +16,14 @@ DAQP, the generated OSQP and osqp-python, in one process pinned to one core.
    in C; DAQP: its own solve_time, and its Python call; osqp-python: its update, warm start and solve
    calls), the largest iteration count and the largest error of the plan z against the exact
    optimum, as {axis: {solver: {median_us, p99_us, max_us, iterations_max, max_abs_error}}}.
+3. census (results/bench_qp_samples.json, key "census"): why the iteration count is not certified
+   over the parameter region. Per axis, CENSUS feasible parameters solved cold by the twin
+   (double): the share of solves with a compared dual step, where the leaving constraint is chosen
+   among two or more nonzero multipliers. Within a region of θ where the working set is fixed, both
+   the iterate lam and lam* are affine in θ, so choosing q over r (lam_q / (lam_q - lam*_q) <
+   lam_r / (lam_r - lam*_r)) is the quadric lam_r lam*_q < lam_q lam*_r: the regions of a given
+   iteration count are not polyhedra, which a certification by polyhedral partition (the exact
+   methods of Cimini and Bemporad, Arnström and Axehill) needs.
 """
 from __future__ import annotations
 
@@ -35,6 +43,7 @@ from quadmpc.firmware_sim.host.qp import ActiveSetC, OsqpC
 from quadmpc.firmware_sim.loop.metrics import stats
 from quadmpc.firmware_sim.loop.runner import pin_to_one_core
 from quadmpc.firmware_sim.paths import results_dir
+from quadmpc.firmware_sim.reference import active_set
 from quadmpc.firmware_sim.reference.linear import ReferenceController
 
 SAMPLES = 100_000               # feasible parameters per axis (issue 12)
@@ -42,6 +51,7 @@ FLIGHT_AXES = ("x", "y")        # the axes whose QPs configs/flight.toml changes
 UNCAPPED = 10_000               # the caps of the sampled builds: above any count the solver reaches
 RECORDED = ("p1_path", "r1_x_pos", "r1_x_neg", "r1_y_pos", "r1_y_neg", "r1_z_pos", "r1_z_neg", "r1_yaw_pos",
             "r1_yaw_neg", "t1_x", "t1_y", "t1_z", "t1_yaw", "t1_all")
+CENSUS = 2000                   # cold twin solves per axis for the certification census
 TIGHT = 1e-8                    # unit-row slack at which a constraint holds with equality (exact optimum)
 MARGIN = 1e-6                   # non-degenerate: other slacks and the active multipliers beyond this
 
@@ -293,9 +303,27 @@ def run(out_dir: Path | None = None, count: int = SAMPLES) -> dict:
     samples["flight"] = sampled(count, axes=FLIGHT_AXES, base=flight.effective)
     _print_samples(f"the same on the flight profile's soft x/y QPs (configs/flight.toml: l2_weight "
                    f"{flight.soft.l2_weight:g}); {time.perf_counter() - t0:.0f} s", samples["flight"])
+    samples["census"] = census(design(flight))
+    print(f"\ncertification census (module docstring), the flight profile, {CENSUS} cold twin solves per axis:")
+    for a, c in samples["census"].items():
+        print(f"{a:<5}solves with a compared dual step {c['with_compared_step']:>5d} of {c['solves']}"
+              f" (at most {c['compared_steps_max']} in one), iterations max {c['iterations_max']}")
     (out_dir / "bench_qp_samples.json").write_text(json.dumps(samples, indent=1) + "\n")
     print(f"\nwrote {out_dir / 'bench_qp.json'} and {out_dir / 'bench_qp_samples.json'}")
     return {"table": table, "samples": samples}
+
+
+def census(d, count: int = CENSUS, seed: int = 2, axes=AXES) -> dict:
+    """{axis: {solves, with_compared_step, compared_steps_max, iterations_max}} of `count`
+    feasible parameters per axis of design d, solved cold by the twin in double precision, caps lifted."""
+    out = {}
+    for a in axes:
+        theta, _, _ = FeasibleSampler(d, a, seed=seed).sample(count)
+        sols = [active_set.solve(d.axes[a].active_set, t, real="double", max_iter=UNCAPPED) for t in theta]
+        compared = np.array([s.compared_steps for s in sols])
+        out[a] = {"solves": count, "with_compared_step": int((compared > 0).sum()),
+                  "compared_steps_max": int(compared.max()), "iterations_max": max(s.iterations for s in sols)}
+    return out
 
 
 def _print_samples(title: str, samples: dict) -> None:

@@ -71,6 +71,7 @@ class Solution:
     signs: np.ndarray           # (nc,) +1 / -1: in the working set at its upper / lower bound; 0: not
     lam: np.ndarray             # (nc,) multipliers of the unit-row problem, signed, 0 off the working set
     refactorizations: int
+    compared_steps: int = 0     # dual steps whose leaving constraint was chosen among >= 2 nonzero multipliers
 
 
 class _Factor:
@@ -84,6 +85,7 @@ class _Factor:
         self.D = np.zeros(nz, dtype=G.dtype)
         self.c = np.zeros(nz, dtype=G.dtype)     # combination of W a rejected constraint depends on
         self.W, self.side, self.lam = [], [], []
+        self.compared = 0      # dual steps whose ratio test compared >= 2 nonzero multipliers (Solution)
 
     def add(self, i: int, side: int, lam) -> bool:
         """Append constraint i (its new row of L, its pivot); False, with self.c its combination of
@@ -258,12 +260,14 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         if unvouched:      # a row in on the unit rows' values, below what the Gram factor resolves
             refine(lam_star)
             unvouched = False
-        alpha, block = None, -1
+        alpha, block, nonzero = None, -1, 0
         for q in range(k):
             if f.side[q] * lam_star[q] < -dual_tol:
                 a = f.lam[q] / (f.lam[q] - lam_star[q])
+                nonzero += f.lam[q] != 0
                 if alpha is None or a < alpha:
                     alpha, block = a, q
+        f.compared += nonzero >= 2
         if block >= 0:
             for q in range(k):
                 f.lam[q] = f.lam[q] + alpha * (lam_star[q] - f.lam[q])
@@ -442,4 +446,4 @@ def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, p: n
         signs[i] = f.side[q]
         lam[i] = f.lam[q]
         z0, lo = _add_product(z0, lo, f.lam[q], g[i], lam_lo[q] * g[i], dt)
-    return Solution(status, it, float(z0 + lo), signs, lam, refactorizations)
+    return Solution(status, it, float(z0 + lo), signs, lam, refactorizations, f.compared)
