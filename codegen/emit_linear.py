@@ -95,7 +95,8 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
                                           reinit_after=est.reinit_after, levels=est.levels,
                                           rate_L=_numbers(est.rate_L if est.levels else [], real),
                                           rate_threshold=_numbers(est.rate_threshold if est.levels else [], real),
-                                          forgetting=c_number(est.forgetting, real), guard_row=est.guard_row,
+                                          forgetting=c_number(est.forgetting, real),
+                                          keep=c_number(1.0 - est.forgetting, real), guard_row=est.guard_row,
                                           guard_variance=c_number(est.guard_variance, real),
                                           means0=_numbers(est.running_means()[:2], real)),
     )

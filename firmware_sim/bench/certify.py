@@ -56,9 +56,9 @@ class _Region:
         """The region with a' p <= b added."""
         return _Region(self.s, np.vstack((self.H, a)), np.append(self.h, b))
 
-    def radius(self) -> float:
-        """The Chebyshev radius of the region in p (its cuts; the feasible set taken as it is), or
-        -1 when empty."""
+    def chebyshev(self) -> tuple[float, np.ndarray | None]:
+        """(radius, center) of the region's Chebyshev ball in p (its cuts; the feasible set taken as
+        it is): (-1, None) when empty."""
         s, k = self.s, self.s.k
         nz = s.qp.nz
         # variables (p, z, t): maximize t, H p + t |H_i| <= h, the lifted feasible set
@@ -72,7 +72,10 @@ class _Region:
         c[-1] = -1.0
         r = linprog(c, A_ub=np.vstack(A), b_ub=np.concatenate(b), bounds=s.lp_bounds + [(None, 1.0)],
                     method="highs")
-        return -r.fun if r.status == 0 else -1.0
+        return (-r.fun, r.x[:k]) if r.status == 0 else (-1.0, None)
+
+    def radius(self) -> float:
+        return self.chebyshev()[0]
 
     def admits(self, a: np.ndarray, b: float) -> bool:
         """Whether a' p < b holds on a part of the region thicker than MIN_RADIUS."""
@@ -201,7 +204,7 @@ def certify(d, axis: str, max_nodes: int = MAX_NODES) -> Certificate:
             if not f2.add(i, s, None):
                 why = f"iteration {it}: a dependent exchange (row {i})"
                 break
-            stack.append((sub, W + [i], side + [s], [x.copy() if x is not None else None for x in star] + [zero.copy()],
+            stack.append((sub, W + [i], side + [s], [row.copy() for row in star] + [zero.copy()],
                           it, None))
     its = max((leaf[2] for leaf in leaves), default=0)
     return Certificate(axis, not why and not stack, why, its, leaves, nodes)
@@ -209,17 +212,9 @@ def certify(d, axis: str, max_nodes: int = MAX_NODES) -> Certificate:
 
 def center(sampler: FeasibleSampler, H: np.ndarray, h: np.ndarray) -> np.ndarray:
     """The Chebyshev center (in p) of a leaf's region."""
-    region = _Region(sampler, H, h)
-    k, nz = sampler.k, sampler.qp.nz
-    norms = np.linalg.norm(H, axis=1)
-    A = np.vstack((np.hstack((sampler.A_ub, np.zeros((len(sampler.A_ub), 1)))),
-                   np.hstack((H, np.zeros((len(H), nz)), norms[:, None]))))
-    c = np.zeros(k + nz + 1)
-    c[-1] = -1.0
-    r = linprog(c, A_ub=A, b_ub=np.concatenate((sampler.b_ub, h)), bounds=sampler.lp_bounds + [(None, 1.0)],
-                method="highs")
-    assert r.status == 0 and region.radius() > MIN_RADIUS
-    return r.x[:k]
+    r, p = _Region(sampler, H, h).chebyshev()
+    assert r > MIN_RADIUS
+    return p
 
 
 def run(d=None, axes=AXES, max_nodes: int = MAX_NODES) -> dict:

@@ -385,7 +385,7 @@ def _qr_solve(MW: np.ndarray, b: list, dt) -> list:
     condition of M[W], where the Gram factor's goes with its square."""
     k, nz = MW.shape
     A = [MW[q].copy() for q in range(k)]          # column q of M[W]'
-    vtv, rdiag = [], []
+    rdiag = []
     for j in range(k):
         v = A[j]
         norm2 = dt(0)
@@ -406,7 +406,6 @@ def _qr_solve(MW: np.ndarray, b: list, dt) -> list:
             s = (s + s) / t
             for i in range(j, nz):
                 c[i] = c[i] - s * v[i]
-        vtv.append(t)
         rdiag.append(alpha)
     u = []
     for q in range(k):
