@@ -14,15 +14,19 @@ from dataclasses import replace
 import daqp
 import numpy as np
 import pytest
+from conftest import SCENARIOS
 from quadmpc.codegen import status as st
 from quadmpc.codegen.active_set import active_set_qp
 from quadmpc.codegen.config import AXES, ConfigError, load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.emit_linear import generate
+from quadmpc.codegen.model import IDX
 from quadmpc.firmware_sim.bench import qp as bench_qp
 from quadmpc.firmware_sim.bench.qp_samples import FeasibleSampler
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 from quadmpc.firmware_sim.host.qp import ActiveSetC
+from quadmpc.firmware_sim.loop.runner import fly
+from quadmpc.firmware_sim.loop.scenario import load_scenario
 from quadmpc.firmware_sim.reference import active_set as twin
 from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback, merge_and_clip
 
@@ -277,6 +281,31 @@ def test_every_axis_at_its_cap_falls_back(default_design):
     u = merge_and_clip(d.patterns, d.us, np.array(v), d.config.plant.u_min, d.config.plant.u_max)
     assert np.abs(rc.u - u).max() <= 1e-6 and np.abs(rp.u - u).max() <= 1e-12
     assert np.abs(np.array(v)).min() > 0.01       # every axis commands a move: the fallback is live
+
+
+def test_a_qp_longer_than_its_cap_continues_over_the_next_steps():
+    """A vehicle at y = -1 m flying at -1.2 m/s towards a reference at -2 m must brake through the
+    reference; the flight profile's y QP then needs more than its cap of 30 iterations. The capped
+    solve's working set is the next step's warm start, so the axis solves from the third step on
+    (measured: 30, 30, 24, 27, 15 iterations) instead of falling back until the LQR law has slowed
+    the vehicle (restarting from the first aged plan every step: 8 steps at the cap, an overshoot to
+    -3.83 m instead of -3.51). The twin and the C double build take the same statuses and counts,
+    the float build the same statuses."""
+    d = design(load_config("flight"))
+    x0 = np.zeros(12)
+    x0[IDX["py"]], x0[IDX["vy"]] = -1.0, -1.2
+    sc = replace(load_scenario(SCENARIOS / "t1_y.toml"), x0=tuple(x0))
+    runs = {kind: fly(sc, ctl, d)[0] for kind, ctl in (
+        ("python", ReferenceController(d)), ("double", CController(generated_dir(d.config, "double"))),
+        ("float", CController(generated_dir(d.config, "float"))))}
+    y = AXES.index("y")
+    status = runs["python"].status[:, y]
+    assert list(status[:2]) == [st.MAX_ITER] * 2 and (status[2:] == st.SOLVED).all()
+    assert (runs["python"].iterations[:2, y] == d.axes["y"].active_set.max_iter).all()
+    assert (runs["double"].status == runs["python"].status).all()
+    assert (runs["double"].iterations == runs["python"].iterations).all()
+    assert (runs["float"].status == runs["python"].status).all()
+    assert runs["python"].x[:, IDX["py"]].min() > -3.6
 
 
 def test_census_of_compared_dual_steps():

@@ -189,6 +189,8 @@ def hostile_lockstep(d, c_double, c_float, scenario, steps):
             s = int(rp.status[i])
             if s == st.BAD_INPUT:
                 branches.append("bad input, plan ageing" if age[a] is not None else "bad input")
+            elif s == st.MAX_ITER and d.config.qp_solver == "active_set":
+                branches.append("capped: the next solve continues from its working set")
             elif s != st.SOLVED:
                 branches.append("fallback, plan ageing" if age[a] is not None else "fallback, no plan: zero warm start")
             elif age[a] is not None and age[a] >= 1:
@@ -200,6 +202,8 @@ def hostile_lockstep(d, c_double, c_float, scenario, steps):
 
 BRANCHES = {"bad input, plan ageing", "fallback, plan ageing", "solved from a plan shifted >= 2 stages"}
 BRANCHES_CAPPED = BRANCHES | {"fallback, no plan: zero warm start"}
+# the active set's capped solves hand their working set on instead of ageing the plan
+BRANCHES_AS_CAPPED = BRANCHES - {"fallback, plan ageing"} | {"capped: the next solve continues from its working set"}
 
 
 @pytest.fixture(scope="module")
@@ -222,7 +226,7 @@ def hostile(default_design):
 
 
 @pytest.mark.parametrize("name, branches", [("default", BRANCHES), ("capped", BRANCHES_CAPPED),
-                                            ("active_set", BRANCHES), ("active_set capped", BRANCHES_CAPPED)])
+                                            ("active_set", BRANCHES), ("active_set capped", BRANCHES_AS_CAPPED)])
 def test_double_build_equals_python_on_every_branch(hostile, name, branches):
     """Bad input, infeasible QPs, unconverged solves, plans aged by several steps, a bias beyond
     d_max: the double build gives the Python twin's axis inputs and rotor commands to 1e-6,

@@ -191,6 +191,13 @@ class ReferenceController:
                 self.plan_age[a] = 0
                 return v, status, iterations
             status = st.SOLVER_ERROR
+        elif status == st.MAX_ITER and self.active_set:
+            # the dual iterate at the cap is no plan, but its working set is where the dual ascent
+            # got to: the next solve continues from it (shifted), so a QP longer than the cap
+            # solves over a few steps instead of restarting from the same aged plan every step
+            self.plan[a] = (z.copy(), y.copy())
+            self.plan_age[a] = 0
+            return fallback(self.design, ax, x0, xs, us), status, iterations
         return self.fall_back(a, x0, xs, us), status, iterations
 
     def solve_active_set(self, a: str, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
