@@ -88,7 +88,7 @@ class EstimatorConfig:
     reinit_after: int            # after this many rejections in a row, restart from the measurement
     rate_levels: int             # gains for the rate noise at 2, 4, .. 2^rate_levels x [sensors] rate; 0: off
     rate_forgetting: float       # weight of the newest squared innovation in its running mean
-    rate_guard_sigmas: float     # x/y: a position innovation rms above this many sigma holds the nominal gain
+    noise_levels: int            # x/y: gains for every sensor at 2, 4, .. 2^noise_levels x [sensors]; 0: off
 
 
 @dataclass(frozen=True)
@@ -353,7 +353,7 @@ def _build(tree: dict) -> Config:
                                 _number(es, "reinit_after", "estimator", lo=1, hi=1000, integer=True),
                                 _number(es, "rate_levels", "estimator", lo=0, hi=10, integer=True),
                                 _number(es, "rate_forgetting", "estimator", lo=0.0, hi=1.0, lo_open=True),
-                                _number(es, "rate_guard_sigmas", "estimator", lo=1.0))
+                                _number(es, "noise_levels", "estimator", lo=0, hi=10, integer=True))
     delay_steps = _number(d, "delay_steps", "design", lo=0, hi=1, integer=True)
     s = tree["osqp"]
     osqp = OsqpConfig(

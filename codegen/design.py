@@ -116,19 +116,26 @@ def _estimator(config: Config, sub: Subsystem) -> Estimator | None:
     gate = np.where(e.Ca[:, sub.output] != 0, r(es.gate_sigmas * sigma), np.inf)    # the output's innovation
     est = Estimator(e.kind, r(e.Aa), r(e.Ba), r(e.Ca), r(e.L), e.posterior_sigma, sigma, wrap, gate,
                     es.reinit_after)
-    if es.kind != "kalman" or not es.rate_levels or sub.states[0] not in ("wx", "wy", "wz"):
+    noise_levels = es.noise_levels if sub.velocity != 0 else 0     # x, y: an angle, a velocity and a position
+    if es.kind != "kalman" or sub.states[0] not in ("wx", "wy", "wz") or not es.rate_levels + noise_levels:
         return est
-    # the gains at the rate sigma x 2^j, j >= 1 (e is j = 0), and their predicted rate innovation variances
+    # the gains at the rate sigma x 2^j (j >= 1; e is j = 0), then at every sigma x 2^j with d's
+    # random walk x 2^(j/2); the rate levels' predicted rate innovation variances, the noise levels'
+    # innovation variances over the angle, velocity and position rows, relative to e's
     scale = np.ones(len(sub.states))
-    banks = []
+    rate_banks = []
     for j in range(1, es.rate_levels + 1):
         scale[0] = 2.0 ** j
-        banks.append(kalman_filter(sub.A, sub.B, scale * sensor_sigma, es.input_sigma, es.disturbance_sigma))
-    guard_row = sub.output if sub.velocity != 0 else -1      # yaw: its output integrates the rate itself
-    guard = (es.rate_guard_sigmas * sigma[guard_row]) ** 2 if guard_row >= 0 else np.inf
-    return replace(est, rate_L=r(np.array([b.L for b in banks])),
-                   rate_threshold=r(np.array([b.innovation_sigma[0] for b in banks]) ** 2),
-                   forgetting=es.rate_forgetting, guard_row=guard_row, guard_variance=float(r(guard)))
+        rate_banks.append(kalman_filter(sub.A, sub.B, scale * sensor_sigma, es.input_sigma, es.disturbance_sigma))
+    noise_banks = [kalman_filter(sub.A, sub.B, 2.0 ** j * sensor_sigma, es.input_sigma,
+                                 es.disturbance_sigma * 2.0 ** (j / 2)) for j in range(1, noise_levels + 1)]
+    m = len(sigma)
+    weight = np.concatenate(([0.0], 1.0 / ((m - 1) * sigma[1:] ** 2)))
+    return replace(est, bank_L=r(np.array([b.L for b in rate_banks + noise_banks])),
+                   rate_threshold=r(np.array([b.innovation_sigma[0] for b in rate_banks]) ** 2),
+                   noise_threshold=r(np.array([np.mean((b.innovation_sigma[1:] / sigma[1:]) ** 2)
+                                               for b in noise_banks])),
+                   noise_weight=r(weight), forgetting=es.rate_forgetting)
 
 
 STABLE = 1.0 - 1e-9        # largest closed-loop spectral radius that counts as stabilizing
@@ -231,8 +238,9 @@ def to_json(d: Design) -> dict:
                 "A": _list(ax.estimator.Aa), "B": _list(ax.estimator.Ba), "C": _list(ax.estimator.Ca),
                 "L": _list(ax.estimator.L), "posterior_sigma": _list(ax.estimator.posterior_sigma),
                 "innovation_sigma": _list(ax.estimator.innovation_sigma),
-                "rate_L": _list(ax.estimator.rate_L) if ax.estimator.levels else [],
-                "rate_threshold": _list(ax.estimator.rate_threshold) if ax.estimator.levels else []},
+                "bank_L": _list(ax.estimator.bank_L) if ax.estimator.levels else [],
+                "rate_threshold": _list(ax.estimator.rate_threshold) if ax.estimator.levels else [],
+                "noise_threshold": _list(ax.estimator.noise_threshold) if ax.estimator.levels else []},
         }
     return {
         "config_hash": d.config.hash,

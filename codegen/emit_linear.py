@@ -93,11 +93,14 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
                                           L=_numbers(est.L, real), wrap=est.wrap,
                                           gate=_numbers(est.gate_bound, real),
                                           reinit_after=est.reinit_after, levels=est.levels,
-                                          rate_L=_numbers(est.rate_L if est.levels else [], real),
+                                          rate_levels=est.rate_levels,
+                                          noise_levels=est.levels - est.rate_levels,
+                                          bank_L=_numbers(est.bank_L if est.levels else [], real),
                                           rate_threshold=_numbers(est.rate_threshold if est.levels else [], real),
+                                          noise_threshold=_numbers(est.noise_threshold if est.levels else [], real),
+                                          noise_weight=_numbers(est.noise_weight if est.levels else [], real),
                                           forgetting=c_number(est.forgetting, real),
-                                          keep=c_number(1.0 - est.forgetting, real), guard_row=est.guard_row,
-                                          guard_variance=c_number(est.guard_variance, real),
+                                          keep=c_number(1.0 - est.forgetting, real),
                                           means0=_numbers(est.running_means()[:2], real)),
     )
 

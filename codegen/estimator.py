@@ -28,18 +28,21 @@ solution of the filter DARE (scipy.linalg.solve_discrete_are). Because d is esti
 axis, the target (xs, us) removes any constant input bias: a rotor-gain mismatch or a weak rotor
 leaves no steady offset in x, y and yaw either, not only in z.
 
-Rate-noise adaptation (axes whose first state is a body rate: x, y, yaw): the filter also holds the
-stationary gains for the rate sensor's sigma times 2, 4, .. 2^k (rate_L). Each good sample updates
-a running mean of half the squared change of the rate innovation, var+ = (1 - forgetting) var +
-forgetting (e_k - e_k-1)^2 / 2 (white noise counts in full, a slowly varying model error hardly),
-and the gain of the highest level whose predicted rate innovation variance var exceeds
-(rate_threshold[j]: level j + 1's) updates the estimate. A noisy gyro is then not followed: the
-rate comes from the angle and the model. The guard (x and y): while the running mean of the
-output's (position's) squared innovation exceeds guard_variance, every sensor is noisier than
-designed, the angle cannot stand in for the rate, and the nominal gain stays. At power-up the rate
-estimate starts at rest: the steady-state gains have no initial covariance, the gyro's noise is
-unknown before any sample, and a noisy first sample believed whole would, propagated, be taken up
-by d before the angles expose it. A start in flight (a handover) believes the first sample.
+Noise adaptation (axes whose first state is a body rate: x, y, yaw): the filter also holds the
+stationary gains for the rate sensor's sigma times 2, 4, .. 2^k (the rate levels) and, on x and y,
+for every sensor's sigma times 2, 4, .. 2^k2 with d's random walk times the square root of that
+(the noise levels). Each good sample updates two running means of half the squared change of the
+innovation, var+ = (1 - forgetting) var + forgetting (e_k - e_k-1)^2 / 2 (white noise counts in
+full, a slowly varying model error hardly): the rate's, and the mean over the angle, velocity and
+position rows of theirs, each divided by its designed innovation variance. The noise levels come
+first: the highest whose predicted (normalized) innovation variance that mean exceeds updates the
+estimate, as when every sensor is noisier than designed no single one can stand in for another.
+Below the first, the highest rate level whose predicted rate innovation variance the rate's mean
+exceeds: a noisy gyro is then not followed, the rate comes from the angle and the model. At
+power-up the rate estimate starts at rest: the steady-state gains have no initial covariance, the
+gyro's noise is unknown before any sample, and a noisy first sample believed whole would,
+propagated, be taken up by d before the angles expose it. A start in flight (a handover) believes
+the first sample.
 """
 from __future__ import annotations
 
@@ -65,11 +68,11 @@ class Estimator:
     wrap: int = -1             # the state that is an angle compared modulo 2π (yaw), or -1
     gate_bound: np.ndarray | None = None   # (m,) largest plausible innovation per output (inf: not gated)
     reinit_after: int = 1      # rejections in a row after which the next sample restarts the estimate
-    rate_L: np.ndarray | None = None            # (k, n+1, m) gains at rate sigma x 2 .. 2^k; None: no adaptation
-    rate_threshold: np.ndarray | None = None    # (k,) level j+1's predicted squared rate innovation
+    bank_L: np.ndarray | None = None            # (k + k2, n+1, m) gains of the rate levels, then of the noise levels; None: no adaptation
+    rate_threshold: np.ndarray | None = None    # (k,) rate level j+1's predicted squared rate innovation
+    noise_threshold: np.ndarray | None = None   # (k2,) noise level j+1's predicted normalized innovation variance
+    noise_weight: np.ndarray | None = None      # (m,) the noise mean's weights: 1 / ((m-1) S_ii), 0 on the rate
     forgetting: float = 0.0    # weight of the newest squared innovation in the running means
-    guard_row: int = -1        # the measured output whose innovation guards the adaptation, or -1
-    guard_variance: float = np.inf    # its running mean above which the nominal gain (level 0) stays
 
     @property
     def n(self) -> int:
@@ -89,8 +92,12 @@ class Estimator:
 
     @property
     def levels(self) -> int:
-        """Rate-noise levels beyond the nominal gain (0: no adaptation)."""
-        return 0 if self.rate_L is None else len(self.rate_L)
+        """Gain levels beyond the nominal gain, rate and noise levels (0: no adaptation)."""
+        return 0 if self.bank_L is None else len(self.bank_L)
+
+    @property
+    def rate_levels(self) -> int:
+        return 0 if self.rate_threshold is None else len(self.rate_threshold)
 
     def start(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
         """The first estimate, from a measured state x (n,): d = 0, an angle wrapped; at_rest
@@ -103,34 +110,39 @@ class Estimator:
         return xa
 
     def running_means(self) -> np.ndarray:
-        """The adaptation's state before any sample: the running means [rate, guard] as designed
-        and the last rate innovation (0)."""
-        s = self.innovation_sigma
-        return np.array([s[0] ** 2, s[self.guard_row] ** 2 if self.guard_row >= 0 else 0.0, 0.0])
+        """The adaptation's state before any sample (2 + m): the running means [rate, noise] as
+        designed (the rate's innovation variance; 1, the noise mean being normalized) and the
+        last innovation (0)."""
+        return np.concatenate(([self.innovation_sigma[0] ** 2, 1.0], np.zeros(self.Ca.shape[0])))
 
     def adapt(self, means: np.ndarray, e: np.ndarray) -> int:
         """Fold the innovation e (m,) of a good sample into the running means (in place) and
-        return the gain level to update with. The rate's mean is of half the squared change of
-        its innovation: white noise counts in full, a slowly varying model error (a mismatched
-        plant, a hard manoeuvre) hardly at all."""
+        return the gain level to update with: a noise level (k + 1 ..) when the noise mean exceeds
+        the first noise threshold, else a rate level (0 ..). The means are of half the squared
+        change of the innovation: white noise counts in full, a slowly varying model error (a
+        mismatched plant, a hard manoeuvre) hardly at all."""
         if not self.levels:
             return 0
         f = self.forgetting
         de = e[0] - means[2]
-        means[2] = e[0]
         means[0] = (1.0 - f) * means[0] + f * 0.5 * de * de
-        if self.guard_row >= 0:
-            means[1] = (1.0 - f) * means[1] + f * e[self.guard_row] * e[self.guard_row]
-            if means[1] > self.guard_variance:
-                return 0
+        s = 0.0
+        for j in range(len(e)):
+            de = e[j] - means[2 + j]
+            means[2 + j] = e[j]
+            s += self.noise_weight[j] * de * de
+        means[1] = (1.0 - f) * means[1] + f * 0.5 * s
+        noisy = int(np.count_nonzero(means[1] > self.noise_threshold))
+        if noisy:
+            return self.rate_levels + noisy
         return int(np.count_nonzero(means[0] > self.rate_threshold))
 
     def update(self, prior: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
         """The estimate xa (n+1,) from the prior and the measured outputs y (m,), with the gain of
-        rate-noise `level` (0: the nominal L). An angle state (wrap) takes its innovation modulo
+        `level` (0: the nominal L; then bank_L's). An angle state (wrap) takes its innovation modulo
         2π and stays in (-π, π], so a measured yaw that wraps from +π to -π is a small change, not
         a turn."""
-        L = self.L if level == 0 else self.rate_L[level - 1]
+        L = self.L if level == 0 else self.bank_L[level - 1]
         xa = prior + L @ self.innovation(prior, y)
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])

@@ -1,6 +1,6 @@
-"""The estimator's rate-noise adaptation ([estimator] rate_levels; codegen/estimator.py): the gain
-follows the gyro's noise, the guard holds it when every sensor is noisy, the generated C takes the
-twin's steps, and the nominal level is left alone.
+"""The estimator's noise adaptation ([estimator] rate_levels, noise_levels; codegen/estimator.py):
+the gain follows the gyro's noise, or every sensor's on x and y, the generated C takes the twin's
+steps, and the nominal level is left alone.
 
 Scenario: t1_all on the flight profile (configs/flight.toml), the plant's state measured with SPEC
 §7's nominal noise, ten times that, or with its rates at the stress level (0.2 rad/s, 40x the
@@ -65,15 +65,52 @@ def assert_c_equals_twin(rows):
         assert np.abs(rp.v - rc.v).max() <= 1e-6
 
 
-def test_every_sensor_noisy_holds_the_nominal_gain_on_x_and_y(flight):
+def attitude_errors(d, noise: Noise, seeds=range(1, 11), steps: int = 50) -> tuple[np.ndarray, float]:
+    """The twin flies t1_all with `noise` drawn from each seed: the rms over x and y of its rate and
+    angle estimate errors (2,) after the first second, and the rms of the true tilt (roll, pitch)."""
+    sc = load_scenario(SCENARIOS / "t1_all.toml")
+    errors, tilt = [], []
+    for seed in seeds:
+        py = ReferenceController(d)
+        plant, x = Plant(d.config.plant, d.config.Ts), sc.x0_vector()
+        err = measurement_error(dataclasses.replace(noise, seed=seed), (), d.config.Ts, steps)
+        for k in range(steps):
+            r = py.step(x + err[k], sc.reference(k * d.config.Ts))
+            if k >= 5:
+                for a in ("x", "y"):
+                    errors.append(py.xhat[a][:2] - x[list(d.axes[a].sub.index)[:2]])
+                tilt.extend(x[3:5])
+            x = plant.step(x, r.u)
+    return np.sqrt(np.mean(np.square(errors), axis=0)), float(np.sqrt(np.mean(np.square(tilt))))
+
+
+TEN_X = Noise(seed=3, rate=0.05, angle=0.03, velocity=0.2, position=0.1)
+
+
+def test_every_sensor_noisy_takes_the_noise_levels_on_x_and_y(flight):
     """Ten times the nominal noise on every sensor: the angles are no better than the gyro, so x
-    and y keep the nominal gain (their position innovations run above 4 sigma: the guard) on
-    most steps, where yaw, unguarded, adapts; the C double build takes the twin's steps."""
-    rows = lockstep(flight, Noise(seed=3, rate=0.05, angle=0.03, velocity=0.2, position=0.1))
+    and y fly a noise level (a gain for every sensor noisier) after the first second, mostly the
+    one for 8x (10x lies between 8 and 16), where yaw, without noise levels, adapts its rate level;
+    the C double build takes the twin's steps."""
+    rows = lockstep(flight, TEN_X)
+    k = flight.axes["x"].estimator.rate_levels
     for a in ("x", "y"):
-        assert np.mean([lv[a] == 0 for _, _, lv in rows[5:]]) >= 0.8, a
+        assert all(lv[a] > k for _, _, lv in rows[5:]), a
+        assert np.median([lv[a] for _, _, lv in rows[5:]]) == k + 3, a
     assert np.median([lv["yaw"] for _, _, lv in rows[5:]]) >= 2
     assert_c_equals_twin(rows)
+
+
+def test_the_noise_levels_estimate_the_attitude_better_and_tilt_less(flight):
+    """The same 10x noise, ten draws: with the noise levels the x/y rate and angle estimates are
+    off by less than with the nominal gain alone (noise_levels = 0), and the vehicle tilts less
+    (measured rms: rate 0.012 against 0.020 rad/s, angle 0.011 against 0.015 rad, true roll and
+    pitch 0.030 against 0.037 rad): bounds at 0.75, 0.85 and 0.9 of the nominal gain's."""
+    without = design(load_config("flight", overrides={"estimator": {"noise_levels": 0}}))
+    (rate, angle), tilt = attitude_errors(flight, TEN_X)
+    (rate0, angle0), tilt0 = attitude_errors(without, TEN_X)
+    assert rate <= 0.75 * rate0 and angle <= 0.85 * angle0 and tilt <= 0.9 * tilt0
+
 
 def test_nominal_noise_keeps_the_nominal_gain(flight):
     """SPEC §7's nominal noise on the mismatch-free plant: the gyro is as designed, every update
