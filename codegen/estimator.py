@@ -36,8 +36,9 @@ innovation, var+ = (1 - forgetting) var + forgetting (e_k - e_k-1)^2 / 2 (white 
 full, a slowly varying model error hardly): the rate's, and the mean over the angle, velocity and
 position rows of theirs, each divided by its designed innovation variance. The noise levels come
 first: the highest whose predicted (normalized) innovation variance that mean exceeds updates the
-estimate, as when every sensor is noisier than designed no single one can stand in for another.
-Below the first, the highest rate level whose predicted rate innovation variance the rate's mean
+estimate, as when every sensor is noisier than designed no single one can stand in for another
+(unless the rate's level is more than GYRO_ALONE above it: then the gyro is the noisy one).
+Else the highest rate level whose predicted rate innovation variance the rate's mean
 exceeds: a noisy gyro is then not followed, the rate comes from the angle and the model. At
 power-up the rate estimate starts at rest: the steady-state gains have no initial covariance, the
 gyro's noise is unknown before any sample, and a noisy first sample believed whole would,
@@ -53,6 +54,12 @@ import scipy.linalg
 
 from .model import wrap_angle
 from .observer import disturbance_observer
+
+# A noise level is taken only while the gyro's own level is at most this many above it: a gyro 8x
+# (or more) noisier than the angles, velocities and positions is a noisy gyro, which the rate levels
+# serve, not a noisy vehicle (measured on the campaigns' flights: rate noise 40x puts the rate level
+# at 4-6 with the noise level at 0-2, ten times every sensor puts both at 2-4).
+GYRO_ALONE = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,7 +125,8 @@ class Estimator:
     def adapt(self, means: np.ndarray, e: np.ndarray) -> int:
         """Fold the innovation e (m,) of a good sample into the running means (in place) and
         return the gain level to update with: a noise level (k + 1 ..) when the noise mean exceeds
-        the first noise threshold, else a rate level (0 ..). The means are of half the squared
+        the first noise threshold and the rate level is at most GYRO_ALONE above it, else the rate
+        level (0 ..). The means are of half the squared
         change of the innovation: white noise counts in full, a slowly varying model error (a
         mismatched plant, a hard manoeuvre) hardly at all."""
         if not self.levels:
@@ -133,9 +141,10 @@ class Estimator:
             s += self.noise_weight[j] * de * de
         means[1] = (1.0 - f) * means[1] + f * 0.5 * s
         noisy = int(np.count_nonzero(means[1] > self.noise_threshold))
-        if noisy:
+        rate = int(np.count_nonzero(means[0] > self.rate_threshold))
+        if noisy and noisy + GYRO_ALONE >= rate:
             return self.rate_levels + noisy
-        return int(np.count_nonzero(means[0] > self.rate_threshold))
+        return rate
 
     def update(self, prior: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
         """The estimate xa (n+1,) from the prior and the measured outputs y (m,), with the gain of

@@ -88,10 +88,14 @@ C_MUTANTS = (
     Mutant("bad input: reference bound not checked", C,
            "if (!isfinite(ref) || QUAD_FABS(ref) > ax->ref_bound) {", "if (!isfinite(ref)) {"),
     Mutant("estimator: the rate adaptation never leaves the nominal gain", C,
-           "level += means[a][0] > ax->rate_threshold[j];", "level += 0;",
+           "rate += means[a][0] > ax->rate_threshold[j];", "rate += 0;",
            tests=("tests/test_rate_adaptation.py", "tests/test_holds_up.py")),
+    Mutant("estimator: a noisy gyro taken for a noisy vehicle", C,
+           "return noisy > 0 && noisy + GYRO_ALONE >= rate ? ax->rate_levels + noisy : rate;",
+           "return noisy > 0 ? ax->rate_levels + noisy : rate;",
+           tests=("tests/test_rate_adaptation.py",)),
     Mutant("estimator: the noise levels never chosen", C,
-           "level += means[a][1] > ax->noise_threshold[j];", "level += 0;",
+           "noisy += means[a][1] > ax->noise_threshold[j];", "noisy += 0;",
            tests=("tests/test_rate_adaptation.py",)),
     Mutant("estimator: the rate adaptation on squared innovations, not their changes", C,
            "de = e[0] - means[a][2];", "de = e[0] * (quad_real)1.4142135623730951;",
@@ -252,6 +256,8 @@ def apply(tree: Path, m: Mutant) -> None:
             indent = lines[i][:len(lines[i]) - len(lines[i].lstrip())]
             lines[i:i + len(first)] = [indent + line.strip() for line in m.new.split("\n")] if m.new else []
             break
+    else:       # found inside a line but not as whole lines: applying nothing would pass as a survivor
+        raise ValueError(f"mutant {m.name!r}: {m.old!r} is not a whole line of {m.path}")
     path.write_text("\n".join(lines))
 
 

@@ -14,6 +14,7 @@ from conftest import SCENARIOS
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
+from quadmpc.firmware_sim.loop.campaign import fly_record, load_campaign, run_final_error
 from quadmpc.firmware_sim.loop.plant import Plant
 from quadmpc.firmware_sim.loop.scenario import load_scenario
 from quadmpc.firmware_sim.loop.sensors import Noise, measurement_error
@@ -57,6 +58,18 @@ def test_noisy_gyro_raises_the_level_and_the_c_takes_the_twins_steps(flight):
         assert np.median([lv[a] for _, _, lv in rows[10:]]) >= 5, a
     assert all(lv["z"] == 0 for _, _, lv in rows)
     assert_c_equals_twin(rows)
+
+
+def test_a_noisy_gyro_is_not_taken_for_a_noisy_vehicle():
+    """Run 428 of t1_rate_noise_c (0.2 rad/s on the gyro, the campaign's dispersions): near the
+    reference the angle, velocity and position innovations briefly run above the first noise
+    level's prediction while the rate's level is at 5, more than GYRO_ALONE above it. The gyro is the
+    noisy sensor, so x keeps its rate level: the run ends within 0.15 m (measured 0.05 m; taking
+    the noise level, whose gain believes a gyro only 2x noisier than designed, it ended 0.37 m off
+    after a tilt of 0.097 rad) and the tilt stays within 0.045 rad, in the generated C."""
+    r = fly_record(load_campaign("t1_rate_noise_c"), 428)
+    assert run_final_error(r["metrics"]) <= 0.15
+    assert max(r["metrics"]["max_abs_roll_rad"], r["metrics"]["max_abs_pitch_rad"]) <= 0.045
 
 
 def assert_c_equals_twin(rows):
