@@ -240,7 +240,8 @@ def to_json(d: Design) -> dict:
                 "innovation_sigma": _list(ax.estimator.innovation_sigma),
                 "bank_L": _list(ax.estimator.bank_L) if ax.estimator.levels else [],
                 "rate_threshold": _list(ax.estimator.rate_threshold) if ax.estimator.levels else [],
-                "noise_threshold": _list(ax.estimator.noise_threshold) if ax.estimator.levels else []},
+                "noise_threshold": _list(ax.estimator.noise_threshold) if ax.estimator.levels else [],
+                "noise_weight": _list(ax.estimator.noise_weight) if ax.estimator.levels else []},
         }
     return {
         "config_hash": d.config.hash,
