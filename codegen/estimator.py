@@ -93,9 +93,9 @@ class Estimator:
             e[rows] = wrap_angle(e[rows])
         return e
 
-    def plausible(self, prior: np.ndarray, y: np.ndarray) -> bool:
-        """Whether every entry of the innovation lies within its gate_bound (no bound: always)."""
-        return self.gate_bound is None or bool(np.all(np.abs(self.innovation(prior, y)) <= self.gate_bound))
+    def plausible(self, e: np.ndarray) -> bool:
+        """Whether every entry of the innovation e (m,) lies within its gate_bound (no bound: always)."""
+        return self.gate_bound is None or bool(np.all(np.abs(e) <= self.gate_bound))
 
     @property
     def levels(self) -> int:
@@ -146,13 +146,13 @@ class Estimator:
             return self.rate_levels + noisy
         return rate
 
-    def update(self, prior: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
-        """The estimate xa (n+1,) from the prior and the measured outputs y (m,), with the gain of
-        `level` (0: the nominal L; then bank_L's). An angle state (wrap) takes its innovation modulo
-        2π and stays in (-π, π], so a measured yaw that wraps from +π to -π is a small change, not
-        a turn."""
+    def update(self, prior: np.ndarray, e: np.ndarray, level: int = 0) -> np.ndarray:
+        """The estimate xa (n+1,) from the prior and its innovation e = innovation(prior, y) (m,),
+        with the gain of `level` (0: the nominal L; then bank_L's). An angle state (wrap) stays in
+        (-π, π] (its innovation is taken modulo 2π), so a measured yaw that wraps from +π to -π is
+        a small change, not a turn."""
         L = self.L if level == 0 else self.bank_L[level - 1]
-        xa = prior + L @ self.innovation(prior, y)
+        xa = prior + L @ e
         if self.wrap >= 0:
             xa[self.wrap] = wrap_angle(xa[self.wrap])
         return xa

@@ -168,7 +168,8 @@ def _observe(d, a, command, feed, steps, dist=-0.1):
         v = min(max(v_cmd, ax.input_lo), ax.input_hi)
         clipped += v != v_cmd
         x = A @ x + B * (v + dist)
-        xhat = est.update(est.predict(xhat, feed(v_cmd, v)), est.Ca[:, :-1] @ x)
+        prior = est.predict(xhat, feed(v_cmd, v))
+        xhat = est.update(prior, est.innovation(prior, est.Ca[:, :-1] @ x))
     return xhat, clipped
 
 

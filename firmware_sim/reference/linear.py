@@ -149,11 +149,11 @@ class ReferenceController:
         if not good:
             self.xhat[a] = prior
             return False
-        y = est.Ca[:, :-1] @ xa
-        if est.plausible(prior, y):
+        e = est.innovation(prior, est.Ca[:, :-1] @ xa)
+        if est.plausible(e):
             self.rejected[a] = 0
-            self.level[a] = est.adapt(self.means[a], est.innovation(prior, y))
-            self.xhat[a] = est.update(prior, y, self.level[a])
+            self.level[a] = est.adapt(self.means[a], e)
+            self.xhat[a] = est.update(prior, e, self.level[a])
             return False
         if self.rejected[a] >= est.reinit_after:
             self.rejected[a] = 0
