@@ -286,10 +286,10 @@ def test_every_axis_at_its_cap_falls_back(default_design):
 def test_a_qp_longer_than_its_cap_continues_over_the_next_steps():
     """A vehicle at y = -1 m flying at -1.2 m/s towards a reference at -2 m must brake through the
     reference; the flight profile's y QP then needs more than its cap of 30 iterations. The capped
-    solve's working set is the next step's warm start, so the axis solves from the third step on
-    (measured: 30, 30, 24, 27, 15 iterations) instead of falling back until the LQR law has slowed
-    the vehicle (restarting from the first aged plan every step: 8 steps at the cap, an overshoot to
-    -3.83 m instead of -3.51). The twin and the C double build take the same statuses and counts,
+    solve's working set is the next step's warm start, so the axis solves from the second step on
+    (measured: 30, 15, 7, 10, 10 iterations) instead of falling back until the LQR law has slowed
+    the vehicle (restarting from the first aged plan every step: 11 steps at the cap, an overshoot
+    to -3.83 m instead of -3.36). The twin and the C double build take the same statuses and counts,
     the float build the same statuses."""
     d = design(load_config("flight"))
     x0 = np.zeros(12)
@@ -300,8 +300,8 @@ def test_a_qp_longer_than_its_cap_continues_over_the_next_steps():
         ("float", CController(generated_dir(d.config, "float"))))}
     y = AXES.index("y")
     status = runs["python"].status[:, y]
-    assert list(status[:2]) == [st.MAX_ITER] * 2 and (status[2:] == st.SOLVED).all()
-    assert (runs["python"].iterations[:2, y] == d.axes["y"].active_set.max_iter).all()
+    assert status[0] == st.MAX_ITER and (status[1:] == st.SOLVED).all()
+    assert runs["python"].iterations[0, y] == d.axes["y"].active_set.max_iter
     assert (runs["double"].status == runs["python"].status).all()
     assert (runs["double"].iterations == runs["python"].iterations).all()
     assert (runs["float"].status == runs["python"].status).all()
