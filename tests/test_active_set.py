@@ -41,14 +41,17 @@ DOUBLE_TOL = 1e-9
 FLOAT_P95 = {"x": 6e-4, "y": 6e-4, "z": 5e-6, "yaw": 1e-6}
 FLOAT_MAX = {"x": 0.1, "y": 0.1, "z": 1e-4, "yaw": 2e-4}
 FLOAT_SOLVED = {"x": 0.998, "y": 0.998, "z": 0.999, "yaw": 0.999}
-# The flight profile's x/y (l2 = 1e3), measured on 1e5 cold samples per axis (the "flight" rows):
-# every solve solved in both builds; double within 6.2e-11; float p95 8.1e-6, largest 2.4e-3 (x) and
-# 1.3e-3 (y), the first input z0 within 1.1e-4 (p95 6e-7). Before the final check was compensated
-# and the exchange rule scoped (issue 12): 0.08-0.09 % SOLVER_ERROR in double and float, float p95
-# 2.0e-5, largest 1.3e-2, z0 2.4e-3 (p95 8e-6): on FLIGHT_SAMPLES draws every bound below fails it.
+# The flight profile's x/y (l2 = 1e3, l1 = 300), measured on 1e5 cold samples per axis (the "flight"
+# rows): every solve solved in both builds; double within 6.0e-11; float p95 3.0e-6 (x) and 3.1e-6
+# (y), largest 3.9e-4 and 5.5e-4, the first input z0 within 2.0e-5 and 1.4e-4. With l1 = 1000 (the
+# slacks' multipliers, which the float plan is formed from, up to 1000): p95 8.1e-6, largest 2.4e-3
+# and 1.3e-3, z0 1.1e-4 (its p95 fails FLIGHT_P95). Before the final check was
+# compensated and the exchange rule scoped (issue 12): 0.08-0.09 % SOLVER_ERROR in double and float,
+# float p95 2.0e-5, largest 1.3e-2, z0 2.4e-3 (p95 8e-6): on FLIGHT_SAMPLES draws every bound below
+# fails it.
 FLIGHT_SAMPLES = 20_000
-FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 1.6e-5}
-FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 6e-3}
+FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 6e-6}
+FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 1.5e-3}
 FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 3e-4}           # largest |z0 - z0*|
 FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-6}
 FLIGHT_SOLVED = {"double": 1.0, "float": 0.9995}
@@ -173,7 +176,7 @@ def test_float_build_stays_close(builds, samples, uncapped, axis):
 @pytest.mark.parametrize("axis", ["x", "y"])
 def test_flight_profile_float_build_is_accurate(axis):
     """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
-    well conditioned where 3e5's are not), cold: the double build solves every one exactly (no
+    well conditioned where 3e5's are not, and l1_weight 300, which bounds the slacks' multipliers), cold: the double build solves every one exactly (no
     exchange of nearly dependent rows ends it as a cycle), the float build almost every one, its plan
     and first input close to DAQP's (the compensated final check)."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))

@@ -118,7 +118,7 @@ def test_the_noise_levels_estimate_the_attitude_better_and_tilt_less(flight):
     """The same 10x noise, ten draws: with the noise levels the x/y rate and angle estimates are
     off by less than with the nominal gain alone (noise_levels = 0), and the vehicle tilts less
     (measured rms: rate 0.012 against 0.020 rad/s, angle 0.011 against 0.015 rad, true roll and
-    pitch 0.030 against 0.037 rad): bounds at 0.75, 0.85 and 0.9 of the nominal gain's."""
+    pitch 0.030 against 0.038 rad): bounds at 0.75, 0.85 and 0.9 of the nominal gain's."""
     without = design(load_config("flight", overrides={"estimator": {"noise_levels": 0}}))
     (rate, angle), tilt = attitude_errors(flight, TEN_X)
     (rate0, angle0), tilt0 = attitude_errors(without, TEN_X)
