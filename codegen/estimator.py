@@ -106,6 +106,10 @@ class Estimator:
     def rate_levels(self) -> int:
         return 0 if self.rate_threshold is None else len(self.rate_threshold)
 
+    @property
+    def noise_levels(self) -> int:
+        return self.levels - self.rate_levels
+
     def start(self, x: np.ndarray, at_rest: bool = False) -> np.ndarray:
         """The first estimate, from a measured state x (n,): d = 0, an angle wrapped; at_rest
         (power-up) and with rate adaptation, the rate (state 0) zero."""

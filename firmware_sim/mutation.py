@@ -90,6 +90,8 @@ C_MUTANTS = (
     Mutant("estimator: the rate adaptation never leaves the nominal gain", C,
            "rate += means[a][0] > ax->rate_threshold[j];", "rate += 0;",
            tests=("tests/test_rate_adaptation.py", "tests/test_holds_up.py")),
+    Mutant("active set: a capped solve ages the plan instead of handing on its working set", C,
+           "if (status == QUAD_MPC_MAX_ITER) {", "if (0) {", tests=("tests/test_active_set.py",)),
     Mutant("estimator: a noisy gyro taken for a noisy vehicle", C,
            "return noisy > 0 && noisy + GYRO_ALONE >= rate ? ax->rate_levels + noisy : rate;",
            "return noisy > 0 ? ax->rate_levels + noisy : rate;",

@@ -290,10 +290,10 @@ def test_a_qp_longer_than_its_cap_continues_over_the_next_steps():
     """A vehicle at y = -1 m flying at -1.2 m/s towards a reference at -2 m must brake through the
     reference; the flight profile's y QP then needs more than its cap of 30 iterations. The capped
     solve's working set is the next step's warm start, so the axis solves from the second step on
-    (measured: 30, 15, 7, 10, 10 iterations) instead of falling back until the LQR law has slowed
-    the vehicle (restarting from the first aged plan every step: 11 steps at the cap, an overshoot
-    to -3.83 m instead of -3.36). The twin and the C double build take the same statuses and counts,
-    the float build the same statuses."""
+    (measured: 30, 15, 7, 10, 10 iterations) and overshoots to -3.36 m, instead of falling back
+    until the LQR law has slowed the vehicle (restarting from the first aged plan every step: the
+    mutant "active set: a capped solve ages the plan" of `quadmpc mutate`). The twin and the C
+    double build take the same statuses and counts, the float build the same statuses."""
     d = design(load_config("flight"))
     x0 = np.zeros(12)
     x0[IDX["py"]], x0[IDX["vy"]] = -1.0, -1.2
