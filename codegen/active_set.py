@@ -12,8 +12,13 @@ one affine map: dl = E p + el, du = E p + eu (el = -inf or eu = +inf where a sid
 deviation parameters p = [x0 - xs, xs, us] rather than theta = [x0, xs, us]: the QP depends on the
 state through x0 - xs, and a map of theta would subtract two large numbers (a position far from the
 origin) inside every bound, which costs a float build its accuracy. The solver factorizes working
-sets of G, checks the plan w = -M[W]' lam on the unit rows M, and the controller needs only the
-first decision variable, z_0 = g[W] . lam + f0 . p + f0c.
+sets of G, checks the plan w = -M[W]' lam on the unit rows M and returns z = rinv w + zc (the
+linear term q is constant: a slack's l1 weight), of which the controller needs only z_0.
+
+A float build stores what its final check reads (M, the bounds' maps, rinv, zc) in two parts,
+hi + lo (split): the check's compensated residuals then see the data to twice float's precision, and
+its refined plan is the exact data's optimum to about 1e-12 where the float data's own optimum is
+off by their rounding (eps times the working set's condition: 1e-6 at the p95 of the soft x/y QPs).
 
 The QP data are already rounded by the design (round_digits); what is derived here is computed
 with correctly rounded sums (math.fsum) and kept in full double precision, so the Python twin
@@ -49,9 +54,8 @@ class ActiveSetQp:
     E: np.ndarray          # (nc, nt) dl = E p + el, du = E p + eu
     el: np.ndarray         # (nc,) -inf where the row has no lower bound
     eu: np.ndarray         # (nc,) +inf where the row has no upper bound
-    g: np.ndarray          # (nc,) z_0 = g[W] . lam + f0 . p + f0c
-    f0: np.ndarray         # (nt,)
-    f0c: float
+    rinv: np.ndarray       # (nz,) the plan z = rinv w + zc: 1 / r
+    zc: np.ndarray         # (nz,) -q / r^2
     r: np.ndarray          # (nz,) sqrt of the Hessian diagonal: z = (w - q / r) / r
     Mq: np.ndarray         # (nz, nt) q = Mq theta + cq, as in the QP
     cq: np.ndarray         # (nz,)
@@ -72,11 +76,20 @@ class ActiveSetQp:
         c = self.E @ self.deviation(theta)
         return c + self.el, c + self.eu
 
-    def plan(self, theta: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    def plan(self, lam: np.ndarray) -> np.ndarray:
         """The full decision vector z (nz,) of multipliers lam (nc,, zero off the working set)."""
-        w = -self.M.T @ lam
-        q = self.Mq @ theta + self.cq
-        return (w - q / self.r) / self.r
+        return self.rinv * (-self.M.T @ lam) + self.zc
+
+
+def split(a, real: str) -> tuple[np.ndarray, np.ndarray]:
+    """(hi, lo) of a in the real type of a build: hi = a rounded, lo = the rest rounded (zero in
+    double, where the data are exact), so hi + lo holds a to twice the working precision."""
+    a = np.asarray(a, dtype=float)
+    dt = np.float32 if real == "float" else np.float64
+    hi = a.astype(dt)
+    with np.errstate(invalid="ignore"):
+        lo = np.where(np.isfinite(a), a - hi.astype(float), 0.0).astype(dt)
+    return hi, lo
 
 
 def exact_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -93,6 +106,8 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     h = np.diag(P).copy()
     if np.any(P != np.diag(h)) or np.any(h <= 0):
         raise ValueError(f"axis {qp.name}: the active-set solver needs a diagonal, positive Hessian")
+    if np.any(qp.Mq != 0):
+        raise ValueError(f"axis {qp.name}: the active-set solver needs a linear term constant in theta")
     r = np.sqrt(h)
     Ar = qp.A / r
     norms = np.sqrt([math.fsum(row * row) for row in Ar])
@@ -121,8 +136,6 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     shift = exact_product(Pinv_A, qp.cq[:, None])[:, 0]
     el = np.where(lower, S * (qp.cl + shift), -np.inf)
     eu = np.where(upper, S * (qp.cu + shift), np.inf)
-    g = -M[:, 0] / r[0]
-    f0 = exact_product(-qp.Mq[:1] / h[0], T)[0]
     cold = np.where(qp.cu == 0, 1.0, 0.0) - np.where(qp.cl == 0, 1.0, 0.0)
-    return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, g, f0, float(-qp.cq[0] / h[0]), r, qp.Mq,
+    return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, 1.0 / r, -qp.cq / h, r, qp.Mq,
                        qp.cq, S, cold, max_iter, tolerances)

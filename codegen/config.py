@@ -112,6 +112,8 @@ class ActiveSetTolerances:
     """Tolerances of the dual active-set solver in one real type (config [active_set.float] or
     [active_set.double]); constraint rows are scaled to unit norm, so all three are relative."""
     primal: float        # largest violation of a constraint at which a plan counts as primal feasible
+    final: float         # the same in the final check: a row near its bound, on the unit rows to twice
+                         # the working precision (the data's two parts)
     dual: float          # a multiplier of the wrong sign by at most this counts as zero
     pivot: float         # a new working-set pivot below this: the constraint is (nearly) dependent
 
@@ -301,7 +303,7 @@ def _active_set(tree: dict) -> ActiveSetConfig:
         t = tree[real]
         path = f"active_set.{real}"
         tolerances[real] = ActiveSetTolerances(**{k: _number(t, k, path, lo=0.0, hi=1e-2, lo_open=True)
-                                                  for k in ("primal", "dual", "pivot")})
+                                                  for k in ("primal", "final", "dual", "pivot")})
     return ActiveSetConfig(max_iter, tolerances)
 
 

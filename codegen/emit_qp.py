@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .active_set import REFINE_STEPS
+from .active_set import REFINE_STEPS, split
 from .config import AXES
 from .design import Design
 from .output import c_number
@@ -32,13 +32,22 @@ def _sparse(A: np.ndarray, name: str, real: str) -> dict:
 
 
 def _axis_context(d: Design, a: str, real: str) -> dict:
+    """One axis' data; what the final check reads in two parts (split: hi as the real type
+    rounds it, lo the rest), the lo arrays named with _lo (mlo: M's values)."""
     q = d.axes[a].active_set
     ecol = np.flatnonzero(np.any(q.E != 0, axis=0))      # the other parameters move no bound
-    return dict(**_sparse(q.G, "g", real), **_sparse(q.M, "m", real), name=a, ne=len(ecol), ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
+    E_hi, E_lo = split(q.E[:, ecol].T, real)
+    M_hi, M_lo = split(q.M, real)
+    parts = {}
+    for name, v in (("el", q.el), ("eu", q.eu), ("rinv", q.rinv), ("zc", q.zc)):
+        hi, lo = split(v, real)
+        parts[name], parts[f"{name}_lo"] = _numbers(np.where(np.isfinite(v), hi, v), real), _numbers(lo, real)
+    mlo = [", ".join(_numbers(lo[row != 0], real)) for row, lo in zip(M_hi, M_lo) if np.any(row != 0)]
+    return dict(**_sparse(M_hi, "m", real), **_sparse(q.G, "g", real), **parts, mlo=mlo, name=a, ne=len(ecol),
+                ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
                 G=[", ".join(_numbers(row, real)) for row in q.G],
-                E=[", ".join(_numbers(col, real)) for col in q.E[:, ecol].T],
-                el=_numbers(q.el, real), eu=_numbers(q.eu, real), g=_numbers(q.g, real), f0=_numbers(q.f0, real),
-                f0c=c_number(q.f0c, real), cold=[str(int(s)) for s in q.cold])
+                E=[", ".join(_numbers(col, real)) for col in E_hi], E_lo=[", ".join(_numbers(col, real)) for col in E_lo],
+                cold=[str(int(s)) for s in q.cold])
 
 
 def qp_context(d: Design, real: str) -> dict:
@@ -46,6 +55,7 @@ def qp_context(d: Design, real: str) -> dict:
     tol = d.config.active_set.tolerances[real]
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),
                 max_nc=max(a["nc"] for a in axes), max_nt=max(a["nt"] for a in axes), primal_tol=c_number(tol.primal, real),
+                final_tol=c_number(tol.final, real),
                 dual_tol=c_number(tol.dual, real), pivot_tol=c_number(tol.pivot, real),
                 inf=c_number(np.inf, real), refine_steps=REFINE_STEPS)
 

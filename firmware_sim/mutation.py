@@ -35,6 +35,7 @@ LINEAR_TESTS = ("tests/test_c_step.py", "tests/test_c_bad_input.py", "tests/test
                 "tests/test_fallback.py", "tests/test_scenarios.py", "tests/test_codegen.py", "tests/test_cli.py")
 NMPC_TESTS = ("tests/test_nmpc_sil.py", "tests/test_nmpc.py")
 C = "templates/linear/quad_mpc.c.j2"
+QP = "templates/qp/quad_qp.c.j2"
 RTI = "templates/nmpc/quad_nmpc_rti.c.j2"
 COMMON = "templates/nmpc/common.c.j2"
 
@@ -117,6 +118,14 @@ C_MUTANTS = (
     Mutant("warm start: shifted one stage whatever the plan's age", C,
            "shift_plan(ax, plan_age[a] + 1);\nok = osqp_warm_start(ax->solver, ws_x, ws_y) == 0;",
            "shift_plan(ax, 1);\nok = osqp_warm_start(ax->solver, ws_x, ws_y) == 0;"),
+    Mutant("active set: the final check reads M's high part only", QP,
+           "add_product(&b, &c, -m, wj, -(m * w_lo[qp->mcol[j]] + qp->mlo[j] * wj));",
+           "add_product(&b, &c, -m, wj, -(m * w_lo[qp->mcol[j]]));", tests=("tests/test_active_set.py",)),
+    Mutant("active set: the bounds' low parts dropped", QP,
+           "return (acc - v) + low;", "return 0;", tests=("tests/test_active_set.py",)),
+    Mutant("active set: rows near their bound rechecked only to the primal tolerance", QP,
+           "quad_real best = FINAL_TOL, up, low;", "quad_real best = PRIMAL_TOL, up, low;",
+           tests=("tests/test_active_set.py",)),
     Mutant("active set: a solved plan outside the input box applied", C,
            "*v = s + z0;\nif (isfinite(*v) && within_input_box(ax, *v)) {",
            "*v = s + z0;\nif (isfinite(*v)) {"),

@@ -32,28 +32,28 @@ from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback,
 
 SAMPLES = 2000
 # Measured on 1e5 samples per axis (results/bench_qp_samples.json, the soft-constrained default):
-# the double build's plan within 1.6e-11 of DAQP's (x/y; 1e-12 and below elsewhere), every solve
-# solved; the float build's error p95 2.4e-4 on x/y (their working sets at l2 = 3e5 are
-# ill-conditioned: multipliers up to 7e4), 2.0e-6 on z and 3.5e-7 on yaw, its largest 3.5e-2 /
-# 3.1e-5 / 7.0e-5; 0.04 % of the float x/y solves fail (fallback). The bounds below leave a factor
-# of 2-3.
+# the double build's plan within 3.1e-12 of DAQP's, every solve solved; the float build (its final
+# check on the data's two parts, rows near their bound to tolerances.final = 1e-7) at p95 5.7e-8
+# on x/y (the rounding of a plan entry near 1 to float), 2.1e-7 on z, 5.0e-8 on yaw, its largest
+# 2.4e-7 on z and 6.0e-8 on yaw; on x/y a few ill-conditioned working sets (l2 = 3e5: multipliers up
+# to 7e4) stay far off (largest 3.1e-2 / 3.5e-2) and 0.04 % of their solves fail (fallback). Before
+# the two parts the float p95 was 2.4e-4 on x/y, 2.0e-6 on z, 3.5e-7 on yaw. The bounds below
+# leave a factor of 2-4 over SAMPLES draws.
 DOUBLE_TOL = 1e-9
-FLOAT_P95 = {"x": 6e-4, "y": 6e-4, "z": 5e-6, "yaw": 1e-6}
-FLOAT_MAX = {"x": 0.1, "y": 0.1, "z": 1e-4, "yaw": 2e-4}
+FLOAT_P95 = {"x": 2e-7, "y": 2e-7, "z": 6e-7, "yaw": 2e-7}
+FLOAT_MAX = {"x": 2e-3, "y": 2e-3, "z": 6e-7, "yaw": 2e-7}
 FLOAT_SOLVED = {"x": 0.998, "y": 0.998, "z": 0.999, "yaw": 0.999}
 # The flight profile's x/y (l2 = 1e3, l1 = 300), measured on 1e5 cold samples per axis (the "flight"
-# rows): every solve solved in both builds; double within 6.0e-11; float p95 3.0e-6 (x) and 3.1e-6
-# (y), largest 3.9e-4 and 5.5e-4, the first input z0 within 2.0e-5 and 1.4e-4. With l1 = 1000 (the
-# slacks' multipliers, which the float plan is formed from, up to 1000): p95 8.1e-6, largest 2.4e-3
-# and 1.3e-3, z0 1.1e-4 (its p95 fails FLIGHT_P95). Before the final check was
-# compensated and the exchange rule scoped (issue 12): 0.08-0.09 % SOLVER_ERROR in double and float,
-# float p95 2.0e-5, largest 1.3e-2, z0 2.4e-3 (p95 8e-6): on FLIGHT_SAMPLES draws every bound below
-# fails it.
+# rows): every solve solved in both builds; double within 6.0e-11; float p95 5.5e-8, largest 3.2e-6
+# (x) and 1.4e-6 (y), the first input z0 within 6.0e-8. With the float data alone (M, the bounds'
+# maps and the plan's map rounded to float, rows near their bound checked to the primal tolerance
+# 3e-6, the state before the data's two parts): p95 3.0e-6 / 3.1e-6, largest 3.9e-4 / 5.5e-4, z0
+# 2.0e-5 / 1.4e-4, which every float bound below fails.
 FLIGHT_SAMPLES = 20_000
-FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 6e-6}
-FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 1.5e-3}
-FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 3e-4}           # largest |z0 - z0*|
-FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-6}
+FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 2e-7}
+FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 1e-5}
+FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 2e-7}           # largest |z0 - z0*|
+FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-7}
 FLIGHT_SOLVED = {"double": 1.0, "float": 0.9995}
 
 
@@ -132,7 +132,7 @@ def test_double_build_is_exact_on_random_feasible_parameters(builds, samples, un
     r = builds["double"].solve(axis, theta)
     ok = r["status"] == st.SOLVED
     assert ok.all()
-    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z)[ok].max() <= DOUBLE_TOL
+    assert np.abs(r["z"] - ex.z)[ok].max() <= DOUBLE_TOL
     assert np.abs(r["z0"] - ex.z[:, 0])[ok].max() <= DOUBLE_TOL
     signs, clear = bench_qp.exact_active_set(aq, theta, ex.z)
     clear &= ok
@@ -156,11 +156,11 @@ def test_warm_starts_are_exact_too(builds, samples, uncapped, axis):
     r = c.solve(axis, nxt[ok], warm[ok])
     solved = r["status"] == st.SOLVED
     assert solved.mean() >= 0.999
-    assert np.abs(bench_qp.plans(aq, nxt[ok], r["lam"]) - ex1.z[ok])[solved].max() <= DOUBLE_TOL
+    assert np.abs(r["z"] - ex1.z[ok])[solved].max() <= DOUBLE_TOL
     r = c.solve(axis, theta, np.roll(warm, 1, axis=0))
     solved = r["status"] == st.SOLVED
     assert solved.mean() >= 0.999
-    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z)[solved].max() <= DOUBLE_TOL
+    assert np.abs(r["z"] - ex.z)[solved].max() <= DOUBLE_TOL
 
 
 @pytest.mark.parametrize("axis", AXES)
@@ -169,16 +169,17 @@ def test_float_build_stays_close(builds, samples, uncapped, axis):
     r = builds["float"].solve(axis, theta)
     ok = r["status"] == st.SOLVED
     assert ok.mean() >= FLOAT_SOLVED[axis]
-    err = np.abs(bench_qp.plans(uncapped.axes[axis].active_set, theta, r["lam"]) - ex.z).max(axis=1)[ok]
+    err = np.abs(r["z"] - ex.z).max(axis=1)[ok]
     assert np.percentile(err, 95) <= FLOAT_P95[axis] and err.max() <= FLOAT_MAX[axis]
 
 
 @pytest.mark.parametrize("axis", ["x", "y"])
 def test_flight_profile_float_build_is_accurate(axis):
     """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
-    well conditioned where 3e5's are not, and l1_weight 300, which bounds the slacks' multipliers), cold: the double build solves every one exactly (no
-    exchange of nearly dependent rows ends it as a cycle), the float build almost every one, its plan
-    and first input close to DAQP's (the compensated final check)."""
+    well conditioned where 3e5's are not, and l1_weight 300, which bounds the slacks' multipliers),
+    cold: the double build solves every one exactly (no exchange of nearly dependent rows ends it
+    as a cycle), the float build almost every one, its plan and first input within a few ulps of
+    DAQP's (the final check on the data's two parts, compensated)."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))
     aq = d.axes[axis].active_set
     theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(FLIGHT_SAMPLES)
@@ -186,7 +187,7 @@ def test_flight_profile_float_build_is_accurate(axis):
         r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta)
         ok = r["status"] == st.SOLVED
         assert ok.mean() >= FLIGHT_SOLVED[real], real
-        err = np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max(axis=1)[ok]
+        err = np.abs(r["z"] - ex.z).max(axis=1)[ok]
         assert err.max() <= FLIGHT_MAX[real] and np.percentile(err, 95) <= FLIGHT_P95[real], real
         e0 = np.abs(r["z0"] - ex.z[:, 0])[ok]
         assert e0.max() <= FLIGHT_Z0[real] and np.percentile(e0, 95) <= FLIGHT_Z0_P95[real], real
@@ -196,7 +197,7 @@ def test_flight_profile_float_build_is_accurate(axis):
 @pytest.mark.parametrize("axis", AXES)
 def test_c_and_twin_take_the_same_steps(builds, samples, uncapped, axis, real):
     """The numpy twin in the build's real type: the same statuses, iterations, working sets and
-    first input as the C, bit for bit, cold and warm (a sample of 200; 30 of the soft x/y QPs, whose
+    plans as the C, bit for bit, cold and warm (a sample of 200; 30 of the soft x/y QPs, whose
     cold starts run to 200 iterations of the Python loops)."""
     _, theta, _ = samples[axis]
     aq, qp = uncapped.axes[axis].active_set, uncapped.axes[axis].qp
@@ -207,7 +208,7 @@ def test_c_and_twin_take_the_same_steps(builds, samples, uncapped, axis, real):
         for i, t in enumerate(theta):
             sol = twin.solve(aq, t, None if w is None else w[i], real=real)
             assert (sol.status, sol.iterations) == (r["status"][i], r["iterations"][i])
-            assert (sol.signs == r["set"][i]).all() and sol.z0 == r["z0"][i]
+            assert (sol.signs == r["set"][i]).all() and sol.z0 == r["z0"][i] and (sol.z == r["z"][i]).all()
 
 
 def test_iteration_counts_stay_below_the_caps(builds, samples, uncapped):
@@ -240,10 +241,10 @@ def test_hard_form_is_exact_too():
     assert qp.nz == 20 and (np.diag(qp.P) == 1).all() and not qp.cq.any()
     r = c.solve("x", theta)
     assert (r["status"] == st.SOLVED).all()
-    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max() <= DOUBLE_TOL
+    assert np.abs(r["z"] - ex.z).max() <= DOUBLE_TOL
     warm = np.roll([qp.shift(np.zeros(qp.nz), s)[1] for s in r["set"]], 1, axis=0)
     r = c.solve("x", theta, warm)
-    assert np.abs(bench_qp.plans(aq, theta, r["lam"]) - ex.z).max() <= DOUBLE_TOL
+    assert np.abs(r["z"] - ex.z).max() <= DOUBLE_TOL
 
 
 def test_refactorization_path_agrees(uncapped, samples, tmp_path):

@@ -75,14 +75,6 @@ def uncapped_config(base: dict | None = None):
     return active_set_config({"active_set": {"max_iter": {a: UNCAPPED for a in AXES}}}, base)
 
 
-def plans(aq, theta: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """The plans z (K, nz) of multipliers lam (K, nc) at parameters theta (K, nt) (ActiveSetQp.plan,
-    for a batch)."""
-    w = -lam @ aq.M
-    q = theta @ aq.Mq.T + aq.cq
-    return (w - q / aq.r) / aq.r
-
-
 def exact_active_set(aq, theta: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(signs (K, nc), non-degenerate (K,)) of exact optima z: +1 / -1 where the upper / lower bound
     holds to TIGHT on the unit rows. Non-degenerate: every other slack above MARGIN, the tight rows
@@ -130,7 +122,7 @@ def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = 
         for real, c in builds.items():
             r = cold[real] = c.solve(a, theta)
             solved = r["status"] == 0
-            err = np.abs(plans(aq, theta, r["lam"]) - ex.z).max(axis=1)
+            err = np.abs(r["z"] - ex.z).max(axis=1)
             e0 = np.abs(r["z0"] - ex.z[:, 0])
             entry[real] = {"solved": int(solved.sum()), "iterations_max": int(r["iterations"].max()),
                            "iterations_p99": float(np.percentile(r["iterations"], 99)),
@@ -146,13 +138,13 @@ def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = 
             warm = np.array([qp.shift(np.zeros(qp.nz), s)[1] for s in cold[real]["set"]])
             r = c.solve(a, nxt, warm)
             ok = feasible & (r["status"] == 0)
-            err = np.abs(plans(aq, nxt, r["lam"]) - ex1.z).max(axis=1)
+            err = np.abs(r["z"] - ex1.z).max(axis=1)
             entry[real]["warm_successor"] = {"feasible": int(feasible.sum()), "solved": int(ok.sum()),
                                              "iterations_max": int(r["iterations"][feasible].max()),
                                              "max_abs_error": float(err[ok].max())}
             r = c.solve(a, theta, np.roll(warm, 1, axis=0))
             ok = r["status"] == 0
-            err = np.abs(plans(aq, theta, r["lam"]) - ex.z).max(axis=1)
+            err = np.abs(r["z"] - ex.z).max(axis=1)
             entry[real]["warm_unrelated"] = {"solved": int(ok.sum()), "iterations_max": int(r["iterations"].max()),
                                              "max_abs_error": float(err[ok].max())}
         entry["seconds"] = time.perf_counter() - t0
@@ -200,7 +192,7 @@ def replay_axis(d_as, d_osqp, a: str, thetas: np.ndarray, solvers: dict) -> dict
             r = c.solve(a, theta[None], warm)
             ok = r["status"][0] == 0
             res[name]["us"][k], res[name]["iterations"][k], res[name]["solved"][k] = r["us"][0], r["iterations"][0], ok
-            res[name]["z"][k] = plans(ax.active_set, theta[None], r["lam"])[0]
+            res[name]["z"][k] = r["z"][0]
             warm = qp.shift(np.zeros(qp.nz), r["set"][0])[1][None] if ok else None
     osqp_c, warm = solvers["osqp_float"], None
     for k, theta in enumerate(thetas):

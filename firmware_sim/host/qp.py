@@ -28,7 +28,7 @@ static double elapsed_us(const struct timespec *a, const struct timespec *b)
 
 ACTIVE_SET_CDEF = """
 void qp_batch(int axis, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
-              quad_real *lam, quad_real *z0, int *status, int *iterations, double *us);
+              quad_real *lam, quad_real *z, quad_real *z0, int *status, int *iterations, double *us);
 """
 
 ACTIVE_SET_SHIM = CLOCK + """
@@ -37,7 +37,7 @@ static const quad_qp_data *const AXIS[4] = { &quad_qp_x, &quad_qp_y, &quad_qp_z,
 
 /* count solves of one axis: theta (count x nt), warm (count x nc, or NULL: cold) */
 static void qp_batch(int axis, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
-                     quad_real *lam, quad_real *z0, int *status, int *iterations, double *us)
+                     quad_real *lam, quad_real *z, quad_real *z0, int *status, int *iterations, double *us)
 {
     const quad_qp_data *qp = AXIS[axis];
     struct timespec a, b;
@@ -45,7 +45,7 @@ static void qp_batch(int axis, int count, const quad_real *theta, const quad_rea
     for (i = 0; i < count; i++) {
         clock_gettime(CLOCK_MONOTONIC, &a);
         status[i] = quad_qp_solve(qp, theta + i * qp->nt, warm != NULL ? warm + i * qp->nc : NULL,
-                                  set + i * qp->nc, lam + i * qp->nc, z0 + i, iterations + i);
+                                  set + i * qp->nc, lam + i * qp->nc, z + i * qp->nz, z0 + i, iterations + i);
         clock_gettime(CLOCK_MONOTONIC, &b);
         us[i] = elapsed_us(&a, &b);
     }
@@ -111,20 +111,20 @@ class ActiveSetC:
     def solve(self, axis: str, theta: np.ndarray, warm: np.ndarray | None = None) -> dict:
         """Solve the QPs of `axis` at parameters theta (K, nt), each from its warm working set
         (K, nc: signs per row) or cold (None). Arrays per solve: status, iterations, z0, set (K, nc),
-        lam (K, nc) (as float64) and the solve's time us (microseconds, C clock)."""
+        lam (K, nc), the plan z (K, nz) (as float64) and the solve's time us (microseconds, C clock)."""
         ffi, lib = self.module.ffi, self.module.lib
         theta = np.ascontiguousarray(np.atleast_2d(theta), dtype=self.dtype)
         K = theta.shape[0]
         data = getattr(lib, f"quad_qp_{axis}")
         nc = data.nc
-        out = {"set": np.zeros((K, nc), self.dtype), "lam": np.zeros((K, nc), self.dtype),
+        out = {"set": np.zeros((K, nc), self.dtype), "lam": np.zeros((K, nc), self.dtype), "z": np.zeros((K, data.nz), self.dtype),
                "z0": np.zeros(K, self.dtype), "status": np.zeros(K, np.intc), "iterations": np.zeros(K, np.intc),
                "us": np.zeros(K)}
         if warm is not None:
             warm = np.ascontiguousarray(warm, dtype=self.dtype)       # kept alive through the call
         w = ffi.NULL if warm is None else _ptr(ffi, warm, "quad_real")
         lib.qp_batch(AXES.index(axis), K, _ptr(ffi, theta, "quad_real"), w, _ptr(ffi, out["set"], "quad_real"),
-                     _ptr(ffi, out["lam"], "quad_real"), _ptr(ffi, out["z0"], "quad_real"),
+                     _ptr(ffi, out["lam"], "quad_real"), _ptr(ffi, out["z"], "quad_real"), _ptr(ffi, out["z0"], "quad_real"),
                      _ptr(ffi, out["status"], "int"), _ptr(ffi, out["iterations"], "int"), _ptr(ffi, out["us"], "double"))
         return {k: (v.astype(float) if v.dtype != np.intc else v.astype(int)) for k, v in out.items()}
 

@@ -16,14 +16,17 @@ it). One iteration:
   residual b[W] - M[W] w, solved with the same factorization) in twice the working precision: the
   multipliers as hi + lo parts, the plan and the residuals compensated (_two_sum, _two_prod; in
   float a soft working set's multipliers sum to 1e3, and a plan formed from them in the working
-  precision is off by eps sum |lam|). If the plan still misses W's equations by more than the
+  precision is off by eps sum |lam|), on the data's two parts (codegen.active_set.split: M and the
+  bounds to twice float's precision). If the plan still misses W's equations by more than the
   primal tolerance (the Gram matrix squares the condition of M[W], so an ill-conditioned working
   set can lose all its digits in float), lam comes from a Householder QR of M[W]' from scratch,
   whose accuracy goes with the condition itself, refined the same way; if even that misses them,
   the solve ends with SOLVER_ERROR. Then the rows those values cannot vouch for (within twice that
   of a bound) are checked again on that plan, which does not lose the digits -G[:, W] lam* loses to
-  large multipliers: the plan is optimal if they hold to the primal tolerance (its z0 compensated
-  too), else the most violated one is added, and the next lam* is refined the same way before its
+  large multipliers: the plan is optimal if they hold to the final tolerance (tolerances.final:
+  the unit rows on the data's two parts resolve far smaller violations than the Gram values; the
+  plan z then compensated too) and the refined multipliers have the right sign to it (one on the
+  wrong side leaves W at a zero step: the dual tolerance let it in on the Gram factor's values), else the most violated one is added, and the next lam* is refined the same way before its
   signs decide (the Gram values do not resolve that row's violation). If lam* is not
   dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
   constraint leaves W.
@@ -57,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from quadmpc.codegen import status as st
-from quadmpc.codegen.active_set import REFINE_STEPS, ActiveSetQp
+from quadmpc.codegen.active_set import REFINE_STEPS, ActiveSetQp, split
 
 DTYPES = {"float": np.float32, "double": np.float64}
 
@@ -68,6 +71,7 @@ class Solution:
     status: int                 # codegen.status code
     iterations: int
     z0: float                   # first decision variable (meaningful when solved)
+    z: np.ndarray               # (nz,) the plan, rinv (w + w_lo) + zc compensated (meaningful when solved)
     signs: np.ndarray           # (nc,) +1 / -1: in the working set at its upper / lower bound; 0: not
     lam: np.ndarray             # (nc,) multipliers of the unit-row problem, signed, 0 off the working set
     refactorizations: int
@@ -188,13 +192,23 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         """REFINE_STEPS steps of refinement of the multipliers x + lam_lo of W (x in place); the
         low parts lam_lo and the plan (w, w_lo)."""
         lam_lo = np.zeros(k, dtype=dt)
+        b_lo[:] = [bound_lo(i, s, v) for i, s, v in zip(f.W, f.side, b)]
         for _ in range(REFINE_STEPS):
-            w, w_lo = _plan(f.W, x, lam_lo, M, dt)
-            delta = f.solve(list(_residuals(M, f.W, np.array(b, dtype=dt), w, w_lo, dt)))
+            w, w_lo = _plan(f.W, x, lam_lo, M, M_lo, dt)
+            delta = f.solve(list(_residuals(M, M_lo, f.W, np.array(b, dtype=dt), np.array(b_lo, dtype=dt), w, w_lo, dt)))
             for q in range(k):
                 x[q], t = _two_sum(x[q], delta[q])
                 lam_lo[q] = lam_lo[q] + t
-        return (lam_lo, *_plan(f.W, x, lam_lo, M, dt))
+        return (lam_lo, *_plan(f.W, x, lam_lo, M, M_lo, dt))
+
+    def bound_lo(i: int, side: int, v):
+        """The low part of row i's bound at `side` beyond its value v in the working precision:
+        E[i] (p + p_lo) + e[i] compensated on the data's two parts, minus v (the C's bound_lo)."""
+        e, e_lo = (eu[i], eu_lo[i]) if side > 0 else (el[i], el_lo[i])
+        acc, lo_sum = e, e_lo
+        for j in np.flatnonzero(E[i]):
+            acc, lo_sum = _add_product(acc, lo_sum, E[i, j], p[j], E[i, j] * p_lo[j] + E_lo[i, j] * p[j], dt)
+        return (acc - v) + lo_sum
 
     def misses(w, w_lo):
         """Whether the plan misses one of W's equations by more than the primal tolerance and a
@@ -203,14 +217,16 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         for x in w:
             size = size + abs(x)
         bw = np.array(b, dtype=dt)
-        return bool(np.any(np.abs(_residuals(M, f.W, bw, w, w_lo, dt)) > primal_tol + ulps * (np.abs(bw) + size)))
+        res = _residuals(M, M_lo, f.W, bw, np.array(b_lo, dtype=dt), w, w_lo, dt)
+        return bool(np.any(np.abs(res) > primal_tol + ulps * (np.abs(bw) + size)))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
-    G, M = qp.G.astype(dt), qp.M.astype(dt)
-    E, el, eu = qp.E.astype(dt), qp.el.astype(dt), qp.eu.astype(dt)
+    G = qp.G.astype(dt)
+    (M, M_lo), (E, E_lo), (el, el_lo), (eu, eu_lo) = (split(a, real) for a in (qp.M, qp.E, qp.el, qp.eu))
     theta = np.asarray(theta).astype(dt)
-    p = theta.copy()
-    p[:qp.n] = theta[:qp.n] - theta[qp.n:2 * qp.n]
+    p, p_lo = theta.copy(), np.zeros(qp.nt, dtype=dt)
+    p[:qp.n], p_lo[:qp.n] = _two_sum(theta[:qp.n], -theta[qp.n:2 * qp.n])
+    b_lo = []
 
     c = np.zeros(nc, dtype=dt)
     for j in range(qp.nt):
@@ -230,7 +246,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     zero_out, swap_in, swap_out = None, None, None
     while True:
         if it >= cap:
-            return _result(st.MAX_ITER, it, f, nc, dt, qp, p, refactorizations)
+            return _result(st.MAX_ITER, it, f, nc, dt, qp, real, refactorizations)
         it += 1
         k = len(f.W)
         if pending >= 0:
@@ -243,9 +259,9 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
                     if alpha is None or a < alpha:
                         alpha, block = a, q
             if block < 0:
-                return _result(st.PRIMAL_INFEASIBLE, it, f, nc, dt, qp, p, refactorizations)
+                return _result(st.PRIMAL_INFEASIBLE, it, f, nc, dt, qp, real, refactorizations)
             if (pending, pending_side) == swap_out and (f.W[block], f.side[block]) == swap_in:   # undoing the last exchange
-                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
             for q in range(k):
                 f.lam[q] = f.lam[q] + alpha * step[q]
             pending_lam = pending_lam + alpha * pending_side
@@ -286,7 +302,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             size = size + abs(f.lam[q])
         if drift > primal_tol * size:
             if fresh:
-                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
             f.refactor()
             fresh, refactorizations = True, refactorizations + 1
             continue
@@ -301,20 +317,32 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
                 f.lam = _qr_solve(M[f.W], b, dt)
                 lam_lo, w, w_lo = refine(f.lam)
                 if misses(w, w_lo):
-                    return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
-            best = primal_tol
+                    return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
+            best, block = -dt(tol.final), -1
+            for q in range(len(f.W)):      # a refined multiplier on the wrong side: its row leaves at a zero step
+                if f.side[q] * f.lam[q] < best:
+                    best, block = f.side[q] * f.lam[q], q
+            if block >= 0:
+                zero_out, swap_in, swap_out = (f.W[block], f.side[block]), None, None
+                f.remove(block)
+                fresh = False
+                continue
+            best = dt(tol.final)
             for r in near:        # a free side (the C's bound +-1e30) is never violated
-                up = -_residuals(M, [r], hi[r:r + 1], w, w_lo, dt)[0] if np.isfinite(hi[r]) else -np.inf
-                low = _residuals(M, [r], lo[r:r + 1], w, w_lo, dt)[0] if np.isfinite(lo[r]) else -np.inf
+                up = low = -np.inf
+                if np.isfinite(hi[r]):
+                    up = -_residuals(M, M_lo, [r], hi[r:r + 1], np.array([bound_lo(r, 1, hi[r])]), w, w_lo, dt)[0]
+                if np.isfinite(lo[r]):
+                    low = _residuals(M, M_lo, [r], lo[r:r + 1], np.array([bound_lo(r, -1, lo[r])]), w, w_lo, dt)[0]
                 if up > best:
                     best, i, side = up, r, 1
                 if low > best:
                     best, i, side = low, r, -1
             if i < 0:
-                return _result(st.SOLVED, it, f, nc, dt, qp, p, refactorizations, lam_lo)
+                return _result(st.SOLVED, it, f, nc, dt, qp, real, refactorizations, lam_lo)
             unvouched = True
         if (i, side) == zero_out:   # back in at once, at the same bound, after leaving at a zero step
-            return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, p, refactorizations)
+            return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
         fresh, zero_out = False, None
         if f.add(i, side, dt(0)):
             swap_in = swap_out = None
@@ -369,13 +397,15 @@ def _split(a):
     return hi, a - hi
 
 
-def _residuals(M: np.ndarray, rows: list, b: np.ndarray, w: np.ndarray, w_lo: np.ndarray, dt) -> np.ndarray:
-    """b[q] - M[rows[q]] (w + w_lo) for every q, compensated (the C's row_residual: the terms in
-    column order, a zero entry, which the C's sparse row skips, changing nothing)."""
-    s, c = b.copy(), np.zeros(len(rows), dtype=dt)
-    R = M[rows]
+def _residuals(M: np.ndarray, M_lo: np.ndarray, rows: list, b: np.ndarray, b_lo: np.ndarray, w: np.ndarray,
+               w_lo: np.ndarray, dt) -> np.ndarray:
+    """(b + b_lo)[q] - (M + M_lo)[rows[q]] (w + w_lo) for every q, compensated (the C's
+    row_residual: the terms in column order, a zero entry, which the C's sparse row skips, changing
+    nothing)."""
+    s, c = b.copy(), b_lo.copy()
+    R, R_lo = M[rows], M_lo[rows]
     for j in range(M.shape[1]):
-        s, c = _add_product(s, c, -R[:, j], w[j], -(R[:, j] * w_lo[j]), dt)
+        s, c = _add_product(s, c, -R[:, j], w[j], -(R[:, j] * w_lo[j] + R_lo[:, j] * w[j]), dt)
     return s + c
 
 
@@ -422,27 +452,29 @@ def _qr_solve(MW: np.ndarray, b: list, dt) -> list:
     return [-x for x in lam]
 
 
-def _plan(W: list, lam: list, lam_lo: np.ndarray, M: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
-    """(w, w_lo) (nz,) with w + w_lo = -M[W]' (lam + lam_lo), compensated as the C's plan()."""
+def _plan(W: list, lam: list, lam_lo: np.ndarray, M: np.ndarray, M_lo: np.ndarray, dt) -> tuple[np.ndarray, np.ndarray]:
+    """(w, w_lo) (nz,) with w + w_lo = -(M + M_lo)[W]' (lam + lam_lo), compensated as the C's plan()."""
     nz = M.shape[1]
     w, w_lo = np.zeros(nz, dtype=dt), np.zeros(nz, dtype=dt)
     for q, i in enumerate(W):
-        w, w_lo = _add_product(w, w_lo, -lam[q], M[i], -(lam_lo[q] * M[i]), dt)
+        w, w_lo = _add_product(w, w_lo, -lam[q], M[i], -(lam_lo[q] * M[i] + lam[q] * M_lo[i]), dt)
     return w, w_lo
 
 
-def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, p: np.ndarray,
+def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, real: str,
             refactorizations: int, lam_lo: np.ndarray | None = None) -> Solution:
-    """lam_lo: the low parts of the multipliers of the final check (SOLVED), else zero."""
+    """lam_lo: the low parts of the multipliers of the final check (SOLVED), else zero. The plan
+    z = rinv (w + w_lo) + zc, compensated on the data's two parts (the C's plan and z)."""
     signs = np.zeros(nc)
     lam = np.zeros(nc)
     lam_lo = np.zeros(len(f.W), dtype=dt) if lam_lo is None else lam_lo
-    z0, lo = dt(qp.f0c), dt(0)      # z0 = f0c + f0 . p + g[W] . (lam + lam_lo), compensated
-    f0, g = qp.f0.astype(dt), qp.g.astype(dt)
-    for j in range(qp.nt):
-        z0, lo = _add_product(z0, lo, f0[j], p[j], dt(0), dt)
     for q, i in enumerate(f.W):
         signs[i] = f.side[q]
         lam[i] = f.lam[q]
-        z0, lo = _add_product(z0, lo, f.lam[q], g[i], lam_lo[q] * g[i], dt)
-    return Solution(status, it, float(z0 + lo), signs, lam, refactorizations, f.compared)
+    (M, M_lo), (rinv, rinv_lo), (zc, zc_lo) = (split(a, real) for a in (qp.M, qp.rinv, qp.zc))
+    w, w_lo = _plan(f.W, f.lam, lam_lo, M, M_lo, dt)
+    z = np.zeros(qp.nz)
+    for j in range(qp.nz):
+        acc, lo = _add_product(zc[j], zc_lo[j], rinv[j], w[j], rinv[j] * w_lo[j] + rinv_lo[j] * w[j], dt)
+        z[j] = acc + lo
+    return Solution(status, it, float(z[0]), z, signs, lam, refactorizations, f.compared)
