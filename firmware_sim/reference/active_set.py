@@ -196,9 +196,13 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         for _ in range(REFINE_STEPS):
             w, w_lo = _plan(f.W, x, lam_lo, M, M_lo, dt)
             delta = f.solve(list(_residuals(M, M_lo, f.W, np.array(b, dtype=dt), np.array(b_lo, dtype=dt), w, w_lo, dt)))
+            within = True        # a step that moves no high part: the next would gain nothing
             for q in range(k):
                 x[q], t = _two_sum(x[q], delta[q])
                 lam_lo[q] = lam_lo[q] + t
+                within = within and t == delta[q]
+            if within:
+                break
         return (lam_lo, *_plan(f.W, x, lam_lo, M, M_lo, dt))
 
     def bound_lo(i: int, side: int, v):
