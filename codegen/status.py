@@ -15,8 +15,9 @@ BAD_INPUT = 6           # non-finite or implausible state or reference; observer
 
 # A plan the solver calls solved must keep the QP's hard input box; one whose first input lies
 # outside it by more than this share of the box's width is a wrong answer (float rounding in the
-# active set: measured 1e8 for a state at 1 rad of roll), so the axis falls back. Approximate
-# solutions (OSQP's eps, the float active set's 7e-2 at worst on 1e5 sampled QPs) stay well inside.
+# active set before its final check read the data's two parts: 1e8 for a state at 1 rad of roll),
+# so the axis falls back. Approximate solutions (OSQP's eps, the float active set's 5.7e-3 at worst
+# on 1e5 sampled QPs) stay well inside.
 INPUT_BOX_SLACK = 0.5
 
 

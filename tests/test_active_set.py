@@ -145,7 +145,7 @@ def test_warm_starts_are_exact_too(builds, samples, uncapped, axis):
     """From the shifted working set of the QP one step earlier (the nominal successor) and of an
     unrelated sample (a reference jump): still DAQP's optimum to 1e-9."""
     sampler, theta, ex = samples[axis]
-    aq, qp = uncapped.axes[axis].active_set, uncapped.axes[axis].qp
+    qp = uncapped.axes[axis].qp
     c = builds["double"]
     cold = c.solve(axis, theta)
     warm = np.array([qp.shift(np.zeros(qp.nz), s)[1] for s in cold["set"]])
@@ -181,7 +181,6 @@ def test_flight_profile_float_build_is_accurate(axis):
     as a cycle), the float build almost every one, its plan and first input within a few ulps of
     DAQP's (the final check on the data's two parts, compensated)."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))
-    aq = d.axes[axis].active_set
     theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(FLIGHT_SAMPLES)
     for real in ("double", "float"):
         r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta)
@@ -237,7 +236,7 @@ def test_hard_form_is_exact_too():
     c = ActiveSetC(generated_dir(cfg, "double"))
     sampler = FeasibleSampler(d, "x", seed=3)
     theta, ex, _ = sampler.sample(500)
-    aq, qp = d.axes["x"].active_set, d.axes["x"].qp
+    qp = d.axes["x"].qp
     assert qp.nz == 20 and (np.diag(qp.P) == 1).all() and not qp.cq.any()
     r = c.solve("x", theta)
     assert (r["status"] == st.SOLVED).all()

@@ -179,7 +179,7 @@ def replay_axis(d_as, d_osqp, a: str, thetas: np.ndarray, solvers: dict) -> dict
     """Every solver along one axis sequence, warm-started from its own last solution shifted one
     stage: {solver: {"us": (K,), "iterations": (K,), "z": (K, nz), "solved": (K,)}}; "exact": the
     exact optimum (DAQP, primal_tol 1e-10, cold)."""
-    ax, qp = d_as.axes[a], d_as.axes[a].qp
+    qp = d_as.axes[a].qp
     K = len(thetas)
     res = {name: {"us": np.zeros(K), "iterations": np.zeros(K, int), "z": np.zeros((K, qp.nz)),
                   "solved": np.zeros(K, bool)} for name in ("active_set_c_float", "active_set_c_double",
