@@ -35,9 +35,11 @@ import numpy as np
 
 from .mpc_qp import MpcQp
 
-# Steps of iterative refinement in the solver's final check, the residual compensated (twice the
-# working precision): from the Gram factor's solution each step gains the digits its condition
-# leaves (the second gains little in double, up to 2x on the largest float error on x/y).
+# Steps of iterative refinement in the solver's final check at most, the residual compensated
+# (twice the working precision, on the data's two parts): from the Gram factor's solution each step
+# gains the digits its condition leaves, and a step that moves no multiplier's high part ends it.
+# One step leaves the flight profile's float x/y plans within 2.7e-4 / 1.2e-4 over the 1e5 samples
+# of `quadmpc bench --parts qp`, two within 3.2e-6 / 1.4e-6 (the p95 is 5.5e-8 either way).
 REFINE_STEPS = 2
 
 

@@ -26,7 +26,8 @@ it). One iteration:
   large multipliers: the plan is optimal if they hold to the final tolerance (tolerances.final:
   the unit rows on the data's two parts resolve far smaller violations than the Gram values; the
   plan z then compensated too) and the refined multipliers have the right sign to it (one on the
-  wrong side leaves W at a zero step: the dual tolerance let it in on the Gram factor's values), else the most violated one is added, and the next lam* is refined the same way before its
+  wrong side leaves W at a zero step: the dual tolerance let it in on the Gram factor's values),
+  else the most violated one is added, and the next lam* is refined the same way before its
   signs decide (the Gram values do not resolve that row's violation). If lam* is not
   dual feasible, lam moves towards lam* until the first multiplier reaches zero, and that
   constraint leaves W.
@@ -189,8 +190,8 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     ulps = dt(4) * np.finfo(dt).eps          # a few ulps
 
     def refine(x: list):
-        """REFINE_STEPS steps of refinement of the multipliers x + lam_lo of W (x in place); the
-        low parts lam_lo and the plan (w, w_lo)."""
+        """At most REFINE_STEPS steps of refinement of the multipliers x + lam_lo of W (x in
+        place); the low parts lam_lo and the plan (w, w_lo)."""
         lam_lo = np.zeros(k, dtype=dt)
         b_lo[:] = [bound_lo(i, s, v) for i, s, v in zip(f.W, f.side, b)]
         for _ in range(REFINE_STEPS):
