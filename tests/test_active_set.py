@@ -36,7 +36,7 @@ SAMPLES = 2000
 # check on the data's two parts, rows near their bound to tolerances.final = 1e-7) at p95 5.7e-8
 # on x/y (the rounding of a plan entry near 1 to float), 2.1e-7 on z, 5.0e-8 on yaw, its largest
 # 2.4e-7 on z and 6.0e-8 on yaw; on x/y a few ill-conditioned working sets (l2 = 3e5: multipliers up
-# to 7e4) stay far off (largest 3.1e-2 / 3.5e-2) and 0.04 % of their solves fail (fallback). Before
+# to 7e4) stay far off (largest 5.7e-3 / 5.5e-3) and 0.05 % of their solves fail (fallback). Before
 # the two parts the float p95 was 2.4e-4 on x/y, 2.0e-6 on z, 3.5e-7 on yaw. The bounds below
 # leave a factor of 2-4 over SAMPLES draws.
 DOUBLE_TOL = 1e-9
@@ -178,8 +178,8 @@ def test_flight_profile_float_build_is_accurate(axis):
     """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
     well conditioned where 3e5's are not, and l1_weight 300, which bounds the slacks' multipliers),
     cold: the double build solves every one exactly (no exchange of nearly dependent rows ends it
-    as a cycle), the float build almost every one, its plan and first input within a few ulps of
-    DAQP's (the final check on the data's two parts, compensated)."""
+    as a cycle), the float build almost every one, its plan at the p95 and its first input within
+    the float rounding of DAQP's (the final check on the data's two parts, compensated)."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))
     theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(FLIGHT_SAMPLES)
     for real in ("double", "float"):
