@@ -18,7 +18,7 @@ linear term q is constant: a slack's l1 weight), of which the controller needs o
 A float build stores what its final check reads (M, the bounds' maps, rinv, zc) in two parts,
 hi + lo (split): the check's compensated residuals then see the data to twice float's precision, and
 its refined plan is the exact data's optimum to about 1e-12 where the float data's own optimum is
-off by their rounding (eps times the working set's condition: 1e-6 at the p95 of the soft x/y QPs).
+off by their rounding (eps times the working set's condition).
 
 The QP data are already rounded by the design (round_digits); what is derived here is computed
 with correctly rounded sums (math.fsum) and kept in full double precision, so the Python twin

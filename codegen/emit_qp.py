@@ -41,7 +41,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
     parts = {}
     for name, v in (("el", q.el), ("eu", q.eu), ("rinv", q.rinv), ("zc", q.zc)):
         hi, lo = split(v, real)
-        parts[name], parts[f"{name}_lo"] = _numbers(np.where(np.isfinite(v), hi, v), real), _numbers(lo, real)
+        parts[name], parts[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
     mlo = [", ".join(_numbers(lo[row != 0], real)) for row, lo in zip(M_hi, M_lo) if np.any(row != 0)]
     return dict(**_sparse(M_hi, "m", real), **_sparse(q.G, "g", real), **parts, mlo=mlo, name=a, ne=len(ecol),
                 ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
