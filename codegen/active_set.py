@@ -57,10 +57,8 @@ class ActiveSetQp:
     el: np.ndarray         # (nc,) -inf where the row has no lower bound
     eu: np.ndarray         # (nc,) +inf where the row has no upper bound
     rinv: np.ndarray       # (nz,) the plan z = rinv w + zc: 1 / r
-    zc: np.ndarray         # (nz,) -q / r^2
-    r: np.ndarray          # (nz,) sqrt of the Hessian diagonal: z = (w - q / r) / r
-    Mq: np.ndarray         # (nz, nt) q = Mq theta + cq, as in the QP
-    cq: np.ndarray         # (nz,)
+    zc: np.ndarray         # (nz,) -q / r^2 (q constant)
+    r: np.ndarray          # (nz,) sqrt of the Hessian diagonal: w = r (z - zc)
     row_scale: np.ndarray  # (nc,) S: QP multipliers y = S lam
     cold: np.ndarray       # (nc,) working set of a cold start: +1 / -1 where the upper / lower bound
                            # holds at hover (theta = 0) with z = 0, the hover plan of a prestabilized QP
@@ -77,10 +75,6 @@ class ActiveSetQp:
         """(dl, du) (nc,) at parameters theta (nt,)."""
         c = self.E @ self.deviation(theta)
         return c + self.el, c + self.eu
-
-    def plan(self, lam: np.ndarray) -> np.ndarray:
-        """The full decision vector z (nz,) of multipliers lam (nc,, zero off the working set)."""
-        return self.rinv * (-self.M.T @ lam) + self.zc
 
 
 def split(a, real: str) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +123,7 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     G = np.triu(G) + np.triu(G, 1).T                 # exactly symmetric
     np.fill_diagonal(G, 1.0)
     Pinv_A = qp.A / h                                # A P^-1
-    theta_map = np.where(upper[:, None], qp.Mu, qp.Ml) + exact_product(Pinv_A, qp.Mq)
+    theta_map = np.where(upper[:, None], qp.Mu, qp.Ml)
     # theta = T p: x0 = (x0 - xs) + xs
     n = qp.n
     T = np.eye(2 * n + 1)
@@ -139,5 +133,5 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     el = np.where(lower, S * (qp.cl + shift), -np.inf)
     eu = np.where(upper, S * (qp.cu + shift), np.inf)
     cold = np.where(qp.cu == 0, 1.0, 0.0) - np.where(qp.cl == 0, 1.0, 0.0)
-    return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, 1.0 / r, -qp.cq / h, r, qp.Mq,
-                       qp.cq, S, cold, max_iter, tolerances)
+    return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, 1.0 / r, -qp.cq / h, r, S, cold, max_iter,
+                       tolerances)

@@ -82,7 +82,7 @@ def exact_active_set(aq, theta: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, 
     sign by more than MARGIN."""
     signs = np.zeros((len(z), aq.nc))
     clear = np.zeros(len(z), dtype=bool)
-    w = z * aq.r + (theta @ aq.Mq.T + aq.cq) / aq.r
+    w = (z - aq.zc) * aq.r
     y = w @ aq.M.T
     for i in range(len(z)):
         dl, du = aq.bounds(theta[i])

@@ -228,6 +228,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     nc, nz = qp.nc, qp.nz
     G = qp.G.astype(dt)
     (M, M_lo), (E, E_lo), (el, el_lo), (eu, eu_lo) = (split(a, real) for a in (qp.M, qp.E, qp.el, qp.eu))
+    data = (nc, M, M_lo, *split(qp.rinv, real), *split(qp.zc, real))     # what the plan z is formed from
     theta = np.asarray(theta).astype(dt)
     p, p_lo = theta.copy(), np.zeros(qp.nt, dtype=dt)
     p[:qp.n], p_lo[:qp.n] = _two_sum(theta[:qp.n], -theta[qp.n:2 * qp.n])
@@ -251,7 +252,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
     zero_out, swap_in, swap_out = None, None, None
     while True:
         if it >= cap:
-            return _result(st.MAX_ITER, it, f, nc, dt, qp, real, refactorizations)
+            return _result(st.MAX_ITER, it, f, dt, data, refactorizations)
         it += 1
         k = len(f.W)
         if pending >= 0:
@@ -264,9 +265,9 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
                     if alpha is None or a < alpha:
                         alpha, block = a, q
             if block < 0:
-                return _result(st.PRIMAL_INFEASIBLE, it, f, nc, dt, qp, real, refactorizations)
+                return _result(st.PRIMAL_INFEASIBLE, it, f, dt, data, refactorizations)
             if (pending, pending_side) == swap_out and (f.W[block], f.side[block]) == swap_in:   # undoing the last exchange
-                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
+                return _result(st.SOLVER_ERROR, it, f, dt, data, refactorizations)
             for q in range(k):
                 f.lam[q] = f.lam[q] + alpha * step[q]
             pending_lam = pending_lam + alpha * pending_side
@@ -307,7 +308,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             size = size + abs(f.lam[q])
         if drift > primal_tol * size:
             if fresh:
-                return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
+                return _result(st.SOLVER_ERROR, it, f, dt, data, refactorizations)
             f.refactor()
             fresh, refactorizations = True, refactorizations + 1
             continue
@@ -322,7 +323,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
                 f.lam = _qr_solve(M[f.W], b, dt)
                 lam_lo, w, w_lo = refine(f.lam)
                 if misses(w, w_lo):
-                    return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
+                    return _result(st.SOLVER_ERROR, it, f, dt, data, refactorizations)
             best, block = -dt(tol.final), -1
             for q in range(len(f.W)):      # a refined multiplier on the wrong side: its row leaves at a zero step
                 if f.side[q] * f.lam[q] < best:
@@ -344,10 +345,10 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
                 if low > best:
                     best, i, side = low, r, -1
             if i < 0:
-                return _result(st.SOLVED, it, f, nc, dt, qp, real, refactorizations, lam_lo)
+                return _result(st.SOLVED, it, f, dt, data, refactorizations, lam_lo)
             unvouched = True
         if (i, side) == zero_out:   # back in at once, at the same bound, after leaving at a zero step
-            return _result(st.SOLVER_ERROR, it, f, nc, dt, qp, real, refactorizations)
+            return _result(st.SOLVER_ERROR, it, f, dt, data, refactorizations)
         fresh, zero_out = False, None
         if f.add(i, side, dt(0)):
             swap_in = swap_out = None
@@ -466,20 +467,21 @@ def _plan(W: list, lam: list, lam_lo: np.ndarray, M: np.ndarray, M_lo: np.ndarra
     return w, w_lo
 
 
-def _result(status: int, it: int, f: _Factor, nc: int, dt, qp: ActiveSetQp, real: str,
-            refactorizations: int, lam_lo: np.ndarray | None = None) -> Solution:
-    """lam_lo: the low parts of the multipliers of the final check (SOLVED), else zero. The plan
-    z = rinv (w + w_lo) + zc, compensated on the data's two parts (the C's plan and z)."""
+def _result(status: int, it: int, f: _Factor, dt, data: tuple, refactorizations: int,
+            lam_lo: np.ndarray | None = None) -> Solution:
+    """data: (nc, M, M_lo, rinv, rinv_lo, zc, zc_lo) in the working precision; lam_lo: the low parts
+    of the multipliers of the final check (SOLVED), else zero. The plan z = rinv (w + w_lo) + zc,
+    compensated on the data's two parts (the C's plan and z)."""
+    nc, M, M_lo, rinv, rinv_lo, zc, zc_lo = data
     signs = np.zeros(nc)
     lam = np.zeros(nc)
     lam_lo = np.zeros(len(f.W), dtype=dt) if lam_lo is None else lam_lo
     for q, i in enumerate(f.W):
         signs[i] = f.side[q]
         lam[i] = f.lam[q]
-    (M, M_lo), (rinv, rinv_lo), (zc, zc_lo) = (split(a, real) for a in (qp.M, qp.rinv, qp.zc))
     w, w_lo = _plan(f.W, f.lam, lam_lo, M, M_lo, dt)
-    z = np.zeros(qp.nz)
-    for j in range(qp.nz):
+    z = np.zeros(len(w))
+    for j in range(len(w)):
         acc, lo = _add_product(zc[j], zc_lo[j], rinv[j], w[j], rinv[j] * w_lo[j] + rinv_lo[j] * w[j], dt)
         z[j] = acc + lo
     return Solution(status, it, float(z[0]), z, signs, lam, refactorizations, f.compared)
