@@ -1,7 +1,7 @@
 """The `quadmpc` command: one verb per user job. It parses, calls the stage that does the job, and
 prints; nothing imports it.
 
-    quadmpc config | design | generate | sil | demo | campaign | campaign-table | plot | report | bench | target | fuzz | mutate
+    quadmpc config | design | noise-budget | generate | sil | demo | campaign | campaign-table | plot | report | bench | target | fuzz | mutate
 
 --config takes a TOML file or a built-in config's name (default, flight, flight_osqp); a scenario is a TOML file
 or a built-in scenario's name (t1_all, p1_path, ...). Outputs go where --out says, or under the
@@ -13,6 +13,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from quadmpc.codegen.config import ConfigError, dump_toml, load_config
 from quadmpc.codegen.design import design, to_json
@@ -44,6 +46,35 @@ def cmd_design(args) -> int:
               f"QP {ax.qp.nz} vars x {ax.qp.nc} constraints")
     print(f"input box ({d.box.source}): rotors in [{d.box.rotor_min:.5f}, {d.box.rotor_max:.5f}]")
     print(f"wrote {out / 'design.json'}")
+    return 0
+
+
+UNITS = {"w": "rad/s", "v": "m/s", "p": "m"}
+
+
+def cmd_noise_budget(args) -> int:
+    from quadmpc.codegen.noise_budget import noise_budget
+    cfg = load_config(args.config)
+    d = design(cfg)
+    multiples = [float(m) for m in args.multiples.split(",")]
+    print(f"noise budget of config {args.config or 'default'}: the linear loop of each axis (its LQR law, its estimator) "
+          f"with every sensor at a multiple of [sensors], no constraint active; sigma of the true state "
+          f"about its target, (of the estimate's error), of the axis input")
+    for a, ax in d.axes.items():
+        sigma = [cfg.sensors.sigma(s) for s in ax.sub.states]
+        for m in multiples:
+            b = noise_budget(ax, sigma, m)
+            k = ax.estimator.rate_levels if ax.estimator is not None else 0
+            gain = ("nominal gain" if b.level == 0 else f"rate level {b.level}'s gain" if b.level <= k
+                    else f"noise level {b.level - k}'s gain ({2 ** (b.level - k)}x)")
+            states = []
+            for j, s in enumerate(ax.sub.states):
+                unit = "rad" if s in ("roll", "pitch", "yaw") else UNITS[s[0]]
+                bound = max(-ax.state_min[j], ax.state_max[j])
+                box = f" [bound {bound:g}, in the QP {bound - ax.state_margin[j]:.4f}]" if np.isfinite(bound) else ""
+                states.append(f"{s} {b.state_sigma[j]:.4f} ({b.estimate_sigma[j]:.4f}) {unit}{box}")
+            print(f"{a:>3} {m:g}x, {gain}: {', '.join(states)}; v {b.input_sigma:.4f} "
+                  f"[box {ax.input_lo:g}, {ax.input_hi:g}]")
     return 0
 
 
@@ -235,6 +266,9 @@ def main(argv=None) -> int:
     p.add_argument("--show", action="store_true")
     p = verb("design", cmd_design, "run the offline design, write DIR/design.json")
     p.add_argument("--out", required=True)
+    p = verb("noise-budget", cmd_noise_budget, "the spread sensor noise causes in each axis' linear loop (LQG "
+                                               "covariance)")
+    p.add_argument("--multiples", default="1,10", help="comma-separated multiples of [sensors] (default 1,10)")
     p = verb("generate", cmd_generate, "design and emit the C controllers (linear and NMPC)")
     p.add_argument("--out", default="generated")
     p.add_argument("--real", default="float", choices=("float", "double"))
