@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from quadmpc.codegen.config import ConfigError, dump_toml, load_config
 from quadmpc.codegen.design import design, to_json
 from quadmpc.firmware_sim.controllers import CONTROLLERS, controller_label, make_controller
@@ -56,7 +55,14 @@ def cmd_noise_budget(args) -> int:
     from quadmpc.codegen.noise_budget import noise_budget
     cfg = load_config(args.config)
     d = design(cfg)
-    multiples = [float(m) for m in args.multiples.split(",")]
+    try:
+        multiples = [float(m) for m in args.multiples.split(",")]
+    except ValueError:
+        multiples = [-1.0]
+    if not all(0.0 <= m < np.inf for m in multiples):
+        print(f"quadmpc noise-budget: --multiples {args.multiples!r}: a comma-separated list of numbers >= 0",
+              file=sys.stderr)
+        return 2
     print(f"noise budget of config {args.config or 'default'}: the linear loop of each axis (its LQR law, its estimator) "
           f"with every sensor at a multiple of [sensors], no constraint active; sigma of the true state "
           f"about its target, (of the estimate's error), of the axis input")

@@ -28,6 +28,18 @@ def test_design_json(tmp_path, capsys):
     assert "Xf rows" in capsys.readouterr().out
 
 
+def test_noise_budget_prints_every_axis_and_multiple(capsys):
+    """One line per axis and noise multiple, with each state's sigma beside its bound; a multiple
+    that is not a number >= 0 is refused with the option named."""
+    assert main(["noise-budget", "--config", "flight", "--multiples", "1,10"]) == 0
+    lines = capsys.readouterr().out.splitlines()[1:]
+    assert [line.split()[:2] for line in lines] == [[a, m] for a in ("x", "y", "z", "yaw") for m in ("1x,", "10x,")]
+    assert "noise level 3's gain (8x)" in lines[1] and "roll 0.0323 (0.0104) rad [bound 0.035, in the QP 0.0324]" in lines[3]
+    for bad in ("1,abc", "-1", "inf"):
+        assert main(["noise-budget", "--multiples", bad]) == 2
+        assert "--multiples" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("controller", ["python", "c"])
 def test_sil_writes_metrics_and_trajectory(tmp_path, controller, default_design):
     out = tmp_path / controller

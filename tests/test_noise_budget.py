@@ -6,7 +6,6 @@ spread: 60 000 samples of a loop whose slowest pole is about 0.92 give each sigm
 """
 import numpy as np
 import pytest
-
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.noise_budget import noise_budget, noise_level
@@ -71,13 +70,21 @@ def test_noise_level_is_the_design_below_the_multiple():
 
 
 def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
-    """The README's statement: the flight profile's x/y loop at SPEC §7's 10x noise, before any
-    bound acts, spreads the true tilt as wide as the QP's angle bound (sigma within 10 % of it),
-    at the nominal noise by a tenth of it."""
+    """The README's numbers ("Why the bound, measured"), to their printed digits: the flight
+    profile's y loop spreads the true roll by 0.0037 rad at the nominal noise and, on noise level
+    3's gain, by 0.0323 rad at ten times it, against the QP's angle bound of 0.0324; the angle
+    sensor alone accounts for 0.021 rad of it, and the velocity and position estimates are off by
+    0.075 m/s and 0.051 m, py spread by 0.27 m."""
     cfg = load_config("flight")
     ax = design(cfg).axes["y"]
     sigma = np.array([cfg.sensors.sigma(s) for s in ax.sub.states])
     j = ax.sub.states.index("roll")
-    bound = ax.state_max[j] - ax.state_margin[j]
-    assert noise_budget(ax, sigma, 10.0).state_sigma[j] == pytest.approx(bound, rel=0.1)
-    assert noise_budget(ax, sigma, 1.0).state_sigma[j] < 0.15 * bound
+    assert ax.state_max[j] - ax.state_margin[j] == pytest.approx(0.0324, abs=5e-5)
+    assert noise_budget(ax, sigma, 1.0).state_sigma[j] == pytest.approx(0.0037, abs=5e-5)
+    b = noise_budget(ax, sigma, 10.0)
+    assert b.level == ax.estimator.rate_levels + 3
+    assert b.state_sigma[j] == pytest.approx(0.0323, abs=5e-5)
+    assert b.estimate_sigma[2:] == pytest.approx([0.075, 0.051], abs=5e-4)
+    assert b.state_sigma[3] == pytest.approx(0.27, abs=5e-3)
+    angle_only = np.where(np.arange(len(sigma)) == j, sigma, 0.0)
+    assert noise_budget(ax, angle_only, 10.0).state_sigma[j] == pytest.approx(0.021, abs=5e-4)
