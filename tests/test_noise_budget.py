@@ -74,7 +74,7 @@ def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
     profile's y loop spreads the true roll by 0.0037 rad at the nominal noise and, on noise level
     3's gain, by 0.0323 rad at ten times it, against the QP's angle bound of 0.0324; the angle
     sensor alone accounts for 0.021 rad of it, and the velocity and position estimates are off by
-    0.075 m/s and 0.051 m, py spread by 0.27 m."""
+    0.075 m/s and 0.051 m, px and py spread by 0.274 m."""
     cfg = load_config("flight")
     ax = design(cfg).axes["y"]
     sigma = np.array([cfg.sensors.sigma(s) for s in ax.sub.states])
@@ -85,6 +85,8 @@ def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
     assert b.level == ax.estimator.rate_levels + 3
     assert b.state_sigma[j] == pytest.approx(0.0323, abs=5e-5)
     assert b.estimate_sigma[2:] == pytest.approx([0.075, 0.051], abs=5e-4)
-    assert b.state_sigma[3] == pytest.approx(0.27, abs=5e-3)
+    assert b.state_sigma[3] == pytest.approx(0.274, abs=5e-4)
+    x = design(cfg).axes["x"]
+    assert noise_budget(x, sigma, 10.0).state_sigma[3] == pytest.approx(0.274, abs=5e-4)
     angle_only = np.where(np.arange(len(sigma)) == j, sigma, 0.0)
     assert noise_budget(ax, angle_only, 10.0).state_sigma[j] == pytest.approx(0.021, abs=5e-4)
