@@ -80,7 +80,8 @@ test-fast: setup
 
 # Mutation testing: C template mutants and cosmic-ray (installed here, the [mutate] extra) over the
 # design's safety-relevant code, each on a temporary copy of the tree; prints the score and the
-# survivors, writes results/mutation.json. MUTANTS=c or MUTANTS=python runs one half.
+# survivors, writes results/mutation.json. MUTANTS=c or MUTANTS=python runs one half (written to
+# results/mutation_subset.json, so the whole run's record stays).
 MUTANTS ?= c,python
 mutate: setup
 	$(PY) -m pip install --quiet -c codegen/constraints.txt -e '.[test,plots,mutate]'

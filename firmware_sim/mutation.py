@@ -340,8 +340,10 @@ def score(results) -> dict:
 
 def main(parts=("c", "python"), names: str = "", out: Path | None = None, timeout: float = 300.0) -> dict:
     """Run the mutants (`parts`: c, python; `names`: only the C mutants whose name contains it),
-    print the score and the survivors, write results/mutation.json."""
-    out = out or Path.cwd() / "results" / "mutation.json"
+    print the score and the survivors, write results/mutation.json (a part of them:
+    results/mutation_subset.json, so a quick look never overwrites the whole run's record)."""
+    whole = set(parts) >= {"c", "python"} and not names
+    out = out or Path.cwd() / "results" / ("mutation.json" if whole else "mutation_subset.json")
     work = Path(tempfile.mkdtemp(prefix="quadmpc-mutate."))
     cache = (Path(os.environ.get("QUADMPC_CACHE") or ROOT / "build") / "mutate").resolve()
     cache.mkdir(parents=True, exist_ok=True)
