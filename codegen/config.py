@@ -189,6 +189,13 @@ class TargetConfig:
         """Instructions one step may take at one instruction per cycle."""
         return self.cpu_hz / self.control_rate_hz * self.budget_share
 
+@dataclass(frozen=True)
+class DegradedConfig:
+    """Degraded sensing (config [degraded]): the x/y QPs' roll/pitch bound while the axis filter
+    holds a noise level (every sensor noisier than designed)."""
+    noise_level: int         # from this noise level of the x/y estimator on (0: off)
+    max_abs_angle: float     # rad, the angle bound of the QP then (tightened like the nominal one)
+
 
 @dataclass(frozen=True)
 class Config:
@@ -203,6 +210,7 @@ class Config:
     estimator: EstimatorConfig
     osqp: OsqpConfig
     soft: SoftConfig
+    degraded: DegradedConfig
     qp_solver: str       # the axis QP solver of the linear MPCs: "osqp" or "active_set"
     active_set: ActiveSetConfig
     limits: LimitsConfig
@@ -377,6 +385,12 @@ def _build(tree: dict) -> Config:
     if qp_solver not in QP_SOLVERS:
         raise ConfigError(f"'qp.solver' = {qp_solver!r}; allowed: {', '.join(map(repr, QP_SOLVERS))}")
     active_set = _active_set(tree["active_set"])
+    dg = tree["degraded"]
+    degraded = DegradedConfig(_number(dg, "noise_level", "degraded", lo=0, hi=estimator.noise_levels, integer=True),
+                              _number(dg, "max_abs_angle", "degraded", lo=0.0, hi=0.5, lo_open=True))
+    if degraded.noise_level and (qp_solver != "active_set" or estimator.kind != "kalman"):
+        raise ConfigError(f"'degraded.noise_level' = {degraded.noise_level} needs 'qp.solver' = 'active_set' and "
+                          f"'estimator.kind' = 'kalman' (got {qp_solver!r}, {estimator.kind!r}); 0 switches it off")
     lim = tree["limits"]
     limits = LimitsConfig(**{k: _number(lim, k, "limits", lo=0.0, lo_open=True) for k in lim})
     nm = tree["nmpc"]
@@ -424,7 +438,7 @@ def _build(tree: dict) -> Config:
         ram_bytes=_number(t, "ram_bytes", "target", lo=1, integer=True),
     )
     return Config(plant, Ts, d["input_box"], round_digits, delay_steps, axes, observer, sensors, estimator, osqp,
-                  soft, qp_solver, active_set, limits, nmpc, target, tree)
+                  soft, degraded, qp_solver, active_set, limits, nmpc, target, tree)
 
 
 def uniform_caps(cap: int) -> dict:

@@ -54,6 +54,9 @@ class AxisDesign:
     ref_bound: float           # plausibility limit of the axis reference
     wraps: bool                # the output is an angle, compared modulo 2π (yaw)
     ref_index: int             # the axis' entry in the reference [px, py, pz, yaw]
+    degraded: ActiveSetQp | None = None    # the active-set QP with config [degraded]'s angle bound
+                                           # (x, y: the same rows and matrices, other el / eu); None: off
+    degraded_level: int = 0    # the estimator's gain level (Estimator.update) from which it solves
 
     @property
     def pattern(self) -> np.ndarray:
@@ -193,11 +196,29 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
                   lo, hi, smin + margin, smax - margin, Xf.Xf, weight, config.soft.weights, digits)
     step = ac.reference_rate * config.Ts if math.isfinite(ac.reference_rate) else 0.0
     bounds, ref_bound = plausibility_bounds(config, sub)
+    cap, tolerances = config.active_set.max_iter[sub.name], config.active_set.tolerances
+    nominal = active_set_qp(qp, cap, tolerances)
+    degraded = None
+    if config.degraded.noise_level and est is not None and est.noise_levels:
+        # the same QP with the angle rows at the degraded bound; Xf, inside the nominal box, stays
+        # admissible and invariant inside the wider one, so only the rows' bounds change
+        angle = [j for j, s in enumerate(sub.states) if s in ("roll", "pitch")]
+        wide = config.degraded.max_abs_angle
+        if wide < max(np.max(-smin[angle]), np.max(smax[angle])):
+            raise ConfigError(f"'degraded.max_abs_angle' = {wide!r} must be at least the angle bound of "
+                              f"'axes.{sub.name}.state_min' / 'state_max' ({np.max(smax[angle]):g}): it widens it")
+        wmin, wmax = smin.copy(), smax.copy()
+        wmin[angle], wmax[angle] = -wide, wide
+        wide_qp = build_qp(sub.name, round_sig(sub.A, digits), round_sig(sub.B, digits), K, ac.N,
+                           lo, hi, wmin + margin, wmax - margin, Xf.Xf, weight, config.soft.weights, digits)
+        degraded = active_set_qp(wide_qp, cap, tolerances)
+        if not all(np.array_equal(getattr(degraded, f), getattr(nominal, f)) for f in ("G", "M", "E", "rinv", "zc")):
+            raise ValueError(f"axis {sub.name}: the degraded QP's rows differ from the nominal one's")
     return AxisDesign(sub.name, sub, ac.N, ac.max_iter, step, Q, ac.R, K, P, lo, hi, smin, smax, margin, est,
-                      d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name),
-                      active_set_qp(qp, config.active_set.max_iter[sub.name], config.active_set.tolerances),
-                      bounds, ref_bound,
-                      wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name))
+                      d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name), nominal,
+                      bounds, ref_bound, wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name),
+                      degraded=degraded,
+                      degraded_level=est.rate_levels + config.degraded.noise_level if degraded else 0)
 
 
 def design(config: Config) -> Design:

@@ -43,7 +43,15 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         hi, lo = split(v, real)
         parts[name], parts[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
     mlo = [", ".join(_numbers(lo[row != 0], real)) for row, lo in zip(M_hi, M_lo) if np.any(row != 0)]
+    degraded = None
+    if d.axes[a].degraded is not None:           # only its bounds and cold set differ (codegen.design)
+        g = d.axes[a].degraded
+        degraded = {"cold": [str(int(s)) for s in g.cold]}
+        for name, v in (("el", g.el), ("eu", g.eu)):
+            hi, lo = split(v, real)
+            degraded[name], degraded[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
     return dict(**_sparse(M_hi, "m", real), **_sparse(q.G, "g", real), **parts, mlo=mlo, name=a, ne=len(ecol),
+                degraded=degraded,
                 ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
                 G=[", ".join(_numbers(row, real)) for row in q.G],
                 E=[", ".join(_numbers(col, real)) for col in E_hi], E_lo=[", ".join(_numbers(col, real)) for col in E_lo],

@@ -14,11 +14,13 @@ import pytest
 from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
 
 NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}
-# Not here: t1_noise10x_c, where runs do diverge (README, "Does it hold up?"). t1_rate_noise_c flies
-# 20: the first 20 hold up only with the rate estimate starting at rest at power-up (runs 14 and 21
-# then had an axis unsolved from step 0) and the rate-noise adaptation (without it 18 of 1000 did).
+# t1_rate_noise_c flies 20: the first 20 hold up only with the rate estimate starting at rest at
+# power-up (runs 14 and 21 then had an axis unsolved from step 0) and the rate-noise adaptation
+# (without it 18 of 1000 did). t1_noise10x_c flies 40: 1 % of its 1000 runs still end 1.0-1.4 m off
+# (README, "Does it hold up?"), the first at run 41; with [degraded] off (the nominal angle bound at
+# every noise level) run 30 did too.
 STRESS = {"t1_delay_c": 5, "t1_gust_c": 5, "t1_rotor80_c": 5, "t1_glitch5_c": 5, "t1_glitch20_c": 5,
-          "t1_glitch60_c": 5, "t1_rate_noise_c": 20}
+          "t1_glitch60_c": 5, "t1_rate_noise_c": 20, "t1_noise10x_c": 40}
 
 
 def records(name: str, n: int) -> list[dict]:

@@ -203,11 +203,13 @@ class ReferenceController:
     def solve_active_set(self, a: str, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """(z, working set, status, iterations) of the dual active-set twin, warm-started from the
         last plan's working set shifted one stage (MpcQp.shift: freed slack rows at rest, i.e. at
-        their bound; without a plan the QP's cold working set). z: the full plan, as the C computes
+        their bound; without a plan the QP's cold working set); from the axis' degraded gain level on
+        (config [degraded]) the QP with the wider angle rows. z: the full plan, as the C computes
         it."""
         ax = self.design.axes[a]
         warm = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)[1] if a in self.plan else None
-        sol = active_set.solve(ax.active_set, theta, warm)
+        degraded = ax.degraded is not None and self.level[a] >= ax.degraded_level
+        sol = active_set.solve(ax.degraded if degraded else ax.active_set, theta, warm)
         return sol.z.copy(), sol.signs, sol.status, sol.iterations
 
     def govern(self, a: str, r: float, y: float) -> float:

@@ -1,0 +1,78 @@
+"""Degraded sensing (config [degraded]; codegen.design, the C step and its twin): from the x/y
+filters' noise level `noise_level` on, the axis QP bounds roll and pitch by max_abs_angle instead of
+the nominal box; the rows, their matrices and the terminal set are the nominal QP's.
+
+Scenario: the flight profile (configs/flight.toml: noise level 3, 0.07 rad), t1_all with SPEC §7's
+ten times the nominal noise on every sensor (the level the x/y filters then hold: 8x, noise level 3).
+"""
+import numpy as np
+import pytest
+from quadmpc.codegen.config import ConfigError, load_config
+from quadmpc.codegen.design import design
+from test_rate_adaptation import TEN_X, assert_c_equals_twin, lockstep
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return design(load_config("flight"))
+
+
+@pytest.mark.parametrize("overrides, names", [
+    ({"degraded": {"noise_level": 5}}, ("'degraded.noise_level' = 5", "[0, 4]")),     # flight: 4 noise levels
+    ({"degraded": {"noise_level": 3.5}}, ("'degraded.noise_level'", "integer")),
+    ({"degraded": {"max_abs_angle": 0.0}}, ("'degraded.max_abs_angle' = 0.0", "(0.0, 0.5]")),
+    ({"qp": {"solver": "osqp"}}, ("'degraded.noise_level' = 3", "'qp.solver'")),
+    ({"estimator": {"kind": "observer", "noise_levels": 4}}, ("'degraded.noise_level' = 3", "'estimator.kind'")),
+])
+def test_bad_config_names_the_key_and_what_is_allowed(overrides, names):
+    with pytest.raises(ConfigError) as exc:
+        load_config("flight", overrides=overrides)
+    for name in names:
+        assert name in str(exc.value)
+
+
+def test_a_bound_below_the_nominal_one_is_refused():
+    """The degraded bound widens the angle box; one inside it is a config error naming the key."""
+    with pytest.raises(ConfigError, match=r"'degraded.max_abs_angle' = 0.02 must be at least"):
+        design(load_config("flight", overrides={"degraded": {"max_abs_angle": 0.02}}))
+
+
+def test_only_the_angle_rows_widen(flight):
+    """x and y carry a degraded QP with the nominal one's matrices; the rows whose bounds move are
+    the soft angle rows of x_1..x_{N-1} (two per stage), each looser at every parameter, by the
+    widening (0.07 - 0.035 rad) in the row's scaling. z and yaw (no noise levels), and the default
+    config ([degraded] off), have none."""
+    rng = np.random.default_rng(0)
+    for a in ("x", "y"):
+        ax = flight.axes[a]
+        q, g = ax.active_set, ax.degraded
+        assert ax.degraded_level == ax.estimator.rate_levels + 3
+        for f in ("G", "M", "E", "rinv", "zc"):
+            assert np.array_equal(getattr(q, f), getattr(g, f)), f
+        state = ax.qp.rows["state"]
+        moved = np.flatnonzero((q.el != g.el) | (q.eu != g.eu))
+        assert len(moved) == 2 * (ax.N - 1) and state.start <= moved.min() and moved.max() < state.stop
+        for t in rng.normal(scale=0.1, size=(20, q.nt)):
+            (l0, u0), (l1, u1) = q.bounds(t), g.bounds(t)
+            assert np.all(l1 <= l0) and np.all(u1 >= u0)
+        # each moved row has one finite side, moved by the widening in the row's scaling (y = S lam)
+        lower = np.isfinite(q.el[moved])
+        assert np.all(lower != np.isfinite(q.eu[moved]))
+        shift = np.empty(len(moved))
+        shift[lower] = q.el[moved][lower] - g.el[moved][lower]
+        shift[~lower] = g.eu[moved][~lower] - q.eu[moved][~lower]
+        np.testing.assert_allclose(shift / q.row_scale[moved], 0.07 - 0.035, rtol=1e-9)
+    assert flight.axes["z"].degraded is None and flight.axes["yaw"].degraded is None
+    assert all(ax.degraded is None for ax in design(load_config()).axes.values())
+
+
+def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_steps(flight):
+    """At 10x noise x and y hold noise level 3 after the first second, so they solve the degraded
+    QP: the twin with [degraded] off takes other steps (the wider bound changes its decisions), and
+    the C double build takes the twin's steps (status, iterations, axis inputs to 1e-6)."""
+    rows = lockstep(flight, TEN_X)
+    for a in ("x", "y"):
+        assert sum(lv[a] >= flight.axes[a].degraded_level for _, _, lv in rows) >= 25, a
+    assert_c_equals_twin(rows)
+    off = lockstep(design(load_config("flight", overrides={"degraded": {"noise_level": 0}})), TEN_X)
+    assert max(np.abs(r.v - o.v).max() for (r, _, _), (o, _, _) in zip(rows, off)) > 0.01
