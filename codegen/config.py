@@ -189,6 +189,7 @@ class TargetConfig:
         """Instructions one step may take at one instruction per cycle."""
         return self.cpu_hz / self.control_rate_hz * self.budget_share
 
+
 @dataclass(frozen=True)
 class DegradedConfig:
     """Degraded sensing (config [degraded]): the x/y QPs' roll/pitch bound while the axis filter

@@ -114,13 +114,17 @@ def test_every_sensor_noisy_takes_the_noise_levels_on_x_and_y(flight):
     assert_c_equals_twin(rows)
 
 
-def test_the_noise_levels_estimate_the_attitude_better_and_tilt_less(flight):
+def test_the_noise_levels_estimate_the_attitude_better_and_tilt_less():
     """The same 10x noise, ten draws: with the noise levels the x/y rate and angle estimates are
     off by less than with the nominal gain alone (noise_levels = 0), and the vehicle tilts less
     (measured rms: rate 0.012 against 0.020 rad/s, angle 0.011 against 0.015 rad, true roll and
-    pitch 0.030 against 0.038 rad): bounds at 0.75, 0.85 and 0.9 of the nominal gain's."""
-    without = design(load_config("flight", overrides={"estimator": {"noise_levels": 0}}))
-    (rate, angle), tilt = attitude_errors(flight, TEN_X)
+    pitch 0.030 against 0.038 rad): bounds at 0.75, 0.85 and 0.9 of the nominal gain's. Both with
+    the nominal angle bound ([degraded] off, which needs the noise levels), so the gains alone
+    differ."""
+    nominal_bound = {"degraded": {"noise_level": 0}}
+    levels = design(load_config("flight", overrides=nominal_bound))
+    without = design(load_config("flight", overrides={**nominal_bound, "estimator": {"noise_levels": 0}}))
+    (rate, angle), tilt = attitude_errors(levels, TEN_X)
     (rate0, angle0), tilt0 = attitude_errors(without, TEN_X)
     assert rate <= 0.75 * rate0 and angle <= 0.85 * angle0 and tilt <= 0.9 * tilt0
 
