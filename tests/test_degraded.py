@@ -90,8 +90,8 @@ def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_ste
 def test_the_float_build_solves_the_wider_qps_as_the_exact_twin(flight, seed):
     """The C float build (the one that flies) on the same 10x measurements, three draws: x and y on
     the degraded QP for most of the run, every status as the double twin's and every axis input
-    within 1e-5 of it (measured at most 5.6e-7 over five draws: float rounding; the issue's float
-    parity asks 1e-3)."""
+    within 1e-5 of it (on these draws at most 5.6e-7: float rounding; the issue's float parity
+    asks 1e-3)."""
     sc = load_scenario(SCENARIOS / "t1_all.toml")
     py, c = ReferenceController(flight), CController(generated_dir(flight.config, "float"))
     py.reset()
