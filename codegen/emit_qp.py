@@ -31,6 +31,15 @@ def _sparse(A: np.ndarray, name: str, real: str) -> dict:
             f"{name}val": [", ".join(_numbers(row[c], real)) for row, c in zip(A, cols) if len(c)]}
 
 
+def _two_parts(vectors: dict, real: str) -> dict:
+    """Each named vector as its hi part (name) and lo part (name_lo), as split gives them."""
+    parts = {}
+    for name, v in vectors.items():
+        hi, lo = split(v, real)
+        parts[name], parts[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
+    return parts
+
+
 def _axis_context(d: Design, a: str, real: str) -> dict:
     """One axis' data; what the final check reads in two parts (split: hi as the real type
     rounds it, lo the rest), the lo arrays named with _lo (mlo: M's values)."""
@@ -38,18 +47,11 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
     ecol = np.flatnonzero(np.any(q.E != 0, axis=0))      # the other parameters move no bound
     E_hi, E_lo = split(q.E[:, ecol].T, real)
     M_hi, M_lo = split(q.M, real)
-    parts = {}
-    for name, v in (("el", q.el), ("eu", q.eu), ("rinv", q.rinv), ("zc", q.zc)):
-        hi, lo = split(v, real)
-        parts[name], parts[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
+    parts = _two_parts({"el": q.el, "eu": q.eu, "rinv": q.rinv, "zc": q.zc}, real)
     mlo = [", ".join(_numbers(lo[row != 0], real)) for row, lo in zip(M_hi, M_lo) if np.any(row != 0)]
-    degraded = None
-    if d.axes[a].degraded is not None:           # only its bounds and cold set differ (codegen.design)
-        g = d.axes[a].degraded
-        degraded = {"cold": [str(int(s)) for s in g.cold]}
-        for name, v in (("el", g.el), ("eu", g.eu)):
-            hi, lo = split(v, real)
-            degraded[name], degraded[f"{name}_lo"] = _numbers(hi, real), _numbers(lo, real)
+    g = d.axes[a].degraded                        # only its bounds and cold set differ (codegen.design)
+    degraded = None if g is None else dict(**_two_parts({"el": g.el, "eu": g.eu}, real),
+                                            cold=[str(int(s)) for s in g.cold])
     return dict(**_sparse(M_hi, "m", real), **_sparse(q.G, "g", real), **parts, mlo=mlo, name=a, ne=len(ecol),
                 degraded=degraded,
                 ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,

@@ -62,7 +62,7 @@ def noise_budget(ax: AxisDesign, sensor_sigma: np.ndarray, multiple: float, leve
         # the MPC solves from the measurement: v = K (x + nu)
         F = A + B @ K
         G = np.hstack((B @ K, B))
-        Gx, Gn, m = K, K, 0
+        Gx, Gn = K, K
     else:
         L = est.L if level == 0 else est.bank_L[level - 1]
         S = est.Ca[:, :n]                                  # the measured states
@@ -97,8 +97,7 @@ def noise_budget(ax: AxisDesign, sensor_sigma: np.ndarray, multiple: float, leve
             De = L[:n] @ S
         else:
             Ce, De = np.zeros((n, n + m)), np.eye(n)
-    Vn = scipy.linalg.block_diag(Vnu, [[0.0]])[:n, :n]
-    var_v = Cv @ X @ Cv.T + Dv @ Vn @ Dv.T
-    var_e = Ce @ X @ Ce.T + De @ Vn @ De.T
+    var_v = Cv @ X @ Cv.T + Dv @ Vnu @ Dv.T
+    var_e = Ce @ X @ Ce.T + De @ Vnu @ De.T
     return NoiseBudget(ax.name, multiple, level, np.sqrt(np.diag(X)[:n]), np.sqrt(np.diag(var_e)),
                        float(np.sqrt(var_v[0, 0])), rho)

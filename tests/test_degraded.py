@@ -9,14 +9,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
 from quadmpc.codegen.config import ConfigError, load_config
 from quadmpc.codegen.design import design
-from quadmpc.firmware_sim.host.linear import CController, generated_dir
-from quadmpc.firmware_sim.loop.plant import Plant
-from quadmpc.firmware_sim.loop.scenario import load_scenario
-from quadmpc.firmware_sim.loop.sensors import measurement_error
-from quadmpc.firmware_sim.reference.linear import ReferenceController
 from test_rate_adaptation import TEN_X, assert_c_equals_twin, lockstep
 
 
@@ -90,20 +84,9 @@ def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_ste
 def test_the_float_build_solves_the_wider_qps_as_the_exact_twin(flight, seed):
     """The C float build (the one that flies) on the same 10x measurements, three draws: x and y on
     the degraded QP for most of the run, every status as the double twin's and every axis input
-    within 1e-5 of it (on these draws at most 5.6e-7: float rounding; the issue's float parity
-    asks 1e-3)."""
-    sc = load_scenario(SCENARIOS / "t1_all.toml")
-    py, c = ReferenceController(flight), CController(generated_dir(flight.config, "float"))
-    py.reset()
-    c.reset()
-    plant, x = Plant(flight.config.plant, flight.config.Ts), sc.x0_vector()
-    err = measurement_error(dataclasses.replace(TEN_X, seed=seed), (), flight.config.Ts, 50)
-    degraded = 0
-    for k in range(50):
-        ref, xm = sc.reference(k * flight.config.Ts), x + err[k]
-        rp, rc = py.step(xm, ref), c.step(xm, ref)
+    within 1e-5 of it (float rounding; the issue's float parity asks 1e-3)."""
+    rows = lockstep(flight, dataclasses.replace(TEN_X, seed=seed), real="float")
+    for k, (rp, rc, _) in enumerate(rows):
         assert list(rp.status) == list(rc.status), k
         assert np.abs(rp.v - rc.v).max() <= 1e-5, k
-        degraded += py.level["x"] >= flight.axes["x"].degraded_level
-        x = plant.step(x, rp.u)
-    assert degraded >= 30
+    assert sum(lv["x"] >= flight.axes["x"].degraded_level for _, _, lv in rows) >= 30

@@ -28,11 +28,11 @@ def flight():
     return design(load_config("flight"))
 
 
-def lockstep(d, noise: Noise, steps: int = 50):
+def lockstep(d, noise: Noise, steps: int = 50, real: str = "double"):
     """The twin flies t1_all with the measured state noisy (`noise`, as a scenario's [noise]);
-    the C double build gets the same measurements. Rows: (twin result, C result, twin levels per axis)."""
+    the C build of `real` gets the same measurements. Rows: (twin result, C result, twin levels per axis)."""
     sc = load_scenario(SCENARIOS / "t1_all.toml")
-    py, c = ReferenceController(d), CController(generated_dir(d.config, "double"))
+    py, c = ReferenceController(d), CController(generated_dir(d.config, real))
     py.reset()
     c.reset()
     plant, x = Plant(d.config.plant, d.config.Ts), sc.x0_vector()
