@@ -196,6 +196,7 @@ class DegradedConfig:
     holds a noise level (every sensor noisier than designed)."""
     noise_level: int         # from this noise level of the x/y estimator on (0: off)
     max_abs_angle: float     # rad, the angle bound of the QP then (tightened like the nominal one)
+    hold_level: int          # once entered, kept while the noise level is at least this (<= noise_level)
 
 
 @dataclass(frozen=True)
@@ -387,8 +388,11 @@ def _build(tree: dict) -> Config:
         raise ConfigError(f"'qp.solver' = {qp_solver!r}; allowed: {', '.join(map(repr, QP_SOLVERS))}")
     active_set = _active_set(tree["active_set"])
     dg = tree["degraded"]
-    degraded = DegradedConfig(_number(dg, "noise_level", "degraded", lo=0, hi=estimator.noise_levels, integer=True),
-                              _number(dg, "max_abs_angle", "degraded", lo=0.0, hi=0.5, lo_open=True))
+    noise_level = _number(dg, "noise_level", "degraded", lo=0, hi=estimator.noise_levels, integer=True)
+    degraded = DegradedConfig(noise_level, _number(dg, "max_abs_angle", "degraded", lo=0.0, hi=0.5, lo_open=True),
+                              # on: from 1 up to the entry level (hysteresis); off: unused
+                              _number(dg, "hold_level", "degraded", lo=1 if noise_level else 0,
+                                      hi=noise_level or math.inf, integer=True))
     if degraded.noise_level and (qp_solver != "active_set" or estimator.kind != "kalman"):
         raise ConfigError(f"'degraded.noise_level' = {degraded.noise_level} needs 'qp.solver' = 'active_set' and "
                           f"'estimator.kind' = 'kalman' (got {qp_solver!r}, {estimator.kind!r}); 0 switches it off")

@@ -57,6 +57,14 @@ class AxisDesign:
     degraded: ActiveSetQp | None = None    # the active-set QP with config [degraded]'s angle bound
                                            # (x, y: the same rows and matrices, other el / eu); None: off
     degraded_level: int = 0    # the estimator's gain level (Estimator.update) from which it solves
+    degraded_hold: int = 0     # and down to which it keeps solving it, once entered (degraded_now)
+
+    def degraded_now(self, level: int, before: bool) -> bool:
+        """Whether the axis solves its degraded QP after an update at gain `level` (before: whether
+        it did): from degraded_level on, and once there down to degraded_hold. Under steady noise the
+        adaptation's level dips by one for a few samples at a time; each return to the nominal bound
+        would take away the tilt that braking needs."""
+        return self.degraded is not None and (level >= self.degraded_level or (before and level >= self.degraded_hold))
 
     @property
     def pattern(self) -> np.ndarray:
@@ -218,7 +226,8 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
                       d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name), nominal,
                       bounds, ref_bound, wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name),
                       degraded=degraded,
-                      degraded_level=est.rate_levels + config.degraded.noise_level if degraded else 0)
+                      degraded_level=est.rate_levels + config.degraded.noise_level if degraded else 0,
+                      degraded_hold=est.rate_levels + config.degraded.hold_level if degraded else 0)
 
 
 def design(config: Config) -> Design:

@@ -88,7 +88,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         hf=_numbers(ax.Xf.Xf.h, real),
         A=_numbers(round_sig(ax.sub.A, d.config.round_digits), real),
         B=_numbers(round_sig(ax.sub.B, d.config.round_digits), real),
-        d_max=c_number(ax.d_max, real), degraded_level=ax.degraded_level,
+        d_max=c_number(ax.d_max, real), degraded_level=ax.degraded_level, degraded_hold=ax.degraded_hold,
         est=None if est is None else dict(kind=est.kind, m=est.Ca.shape[0], Aa=_numbers(est.Aa, real),
                                           Ba=_numbers(est.Ba, real), Ca=_numbers(est.Ca, real),
                                           L=_numbers(est.L, real), wrap=est.wrap,

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from quadmpc.codegen.config import ConfigError, load_config
 from quadmpc.codegen.design import design
+from quadmpc.firmware_sim.loop.campaign import fly_record, load_campaign, run_final_error
 from test_rate_adaptation import TEN_X, assert_c_equals_twin, lockstep
 
 
@@ -23,6 +24,9 @@ def flight():
     ({"degraded": {"noise_level": 5}}, ("'degraded.noise_level' = 5", "[0, 4]")),     # flight: 4 noise levels
     ({"degraded": {"noise_level": 3.5}}, ("'degraded.noise_level'", "integer")),
     ({"degraded": {"max_abs_angle": 0.0}}, ("'degraded.max_abs_angle' = 0.0", "(0.0, 0.5]")),
+    ({"degraded": {"hold_level": 0}}, ("'degraded.hold_level' = 0", "[1, 3]")),     # on: 1 up to noise_level
+    ({"degraded": {"hold_level": 4}}, ("'degraded.hold_level' = 4", "[1, 3]")),
+    ({"degraded": {"noise_level": 0, "hold_level": -1}}, ("'degraded.hold_level' = -1", "[0, inf]")),
     ({"qp": {"solver": "osqp"}}, ("'degraded.noise_level' = 3", "'qp.solver'")),
     ({"estimator": {"kind": "observer", "noise_levels": 4}}, ("'degraded.noise_level' = 3", "'estimator.kind'")),
 ])
@@ -68,13 +72,27 @@ def test_only_the_angle_rows_widen(flight):
     assert all(ax.degraded is None for ax in design(load_config()).axes.values())
 
 
+def held(ax, levels) -> list[bool]:
+    """Per step, whether the QP was the degraded one while the level was below the entry level
+    (the hysteresis holding it), from the levels the twin's filter took."""
+    now, out = False, []
+    for lv in levels:
+        now = ax.degraded_now(lv, now)
+        out.append(now and lv < ax.degraded_level)
+    return out
+
+
 def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_steps(flight):
     """At 10x noise x and y hold noise level 3 after the first second, so they solve the degraded
-    QP: the twin with [degraded] off takes other steps (the wider bound changes its decisions), and
-    the C double build takes the twin's steps (status, iterations, axis inputs to 1e-6)."""
+    QP, and keep it through the dips to level 2 (hold_level, on both axes in this draw): the twin
+    with [degraded] off takes other steps (the wider bound changes its decisions), and the C double
+    build takes the twin's steps (status, iterations, axis inputs to 1e-6)."""
     rows = lockstep(flight, TEN_X)
     for a in ("x", "y"):
-        assert sum(lv[a] >= flight.axes[a].degraded_level for _, _, lv in rows) >= 25, a
+        ax = flight.axes[a]
+        assert ax.degraded_hold == ax.degraded_level - 1
+        assert sum(lv[a] >= ax.degraded_level for _, _, lv in rows) >= 25, a
+        assert sum(held(ax, [lv[a] for _, _, lv in rows])) >= 1, a
     assert_c_equals_twin(rows)
     off = lockstep(design(load_config("flight", overrides={"degraded": {"noise_level": 0}})), TEN_X)
     assert max(np.abs(r.v - o.v).max() for (r, _, _), (o, _, _) in zip(rows, off)) > 0.01
@@ -90,3 +108,15 @@ def test_the_float_build_solves_the_wider_qps_as_the_exact_twin(flight, seed):
         assert list(rp.status) == list(rc.status), k
         assert np.abs(rp.v - rc.v).max() <= 1e-5, k
     assert sum(lv["x"] >= flight.axes["x"].degraded_level for _, _, lv in rows) >= 30
+
+
+def test_the_wider_bound_holds_through_a_dip_of_the_noise_level():
+    """Run 41 of t1_noise10x_c (10x noise, the campaign's dispersions; the generated C float): once
+    at noise level 3, y's filter dips to level 2 for one and for three samples (at 3.0 s and 3.8 s
+    into the manoeuvre, in the twin). Held at the wider bound (hold_level 2) the run ends 0.75 m off
+    (measured); back at the nominal bound at every dip (hold_level 3) it ends beyond 1 m (1.08 m,
+    measured): each dip takes away the tilt that braking needs."""
+    c = load_campaign("t1_noise10x_c")
+    assert run_final_error(fly_record(c, 41)["metrics"]) <= 0.9
+    sharp = dataclasses.replace(c, config=load_config("flight", overrides={"degraded": {"hold_level": 3}}))
+    assert run_final_error(fly_record(sharp, 41)["metrics"]) > 1.0

@@ -117,6 +117,7 @@ class ReferenceController:
         self.rejected = {a: 0 for a in AXES}    # axis -> measurements rejected in a row (glitches)
         self.means = {}                   # axis -> running means of squared innovations (rate adaptation)
         self.level = {a: 0 for a in AXES}       # axis -> rate-noise level of its last update (0: nominal gain)
+        self.degraded = {a: False for a in AXES}    # axis -> solves its degraded QP ([degraded])
         self.pending = {a: 0.0 for a in AXES}   # axis input in flight (delay_steps = 1)
         self.us_last = {a: 0.0 for a in AXES}
         self.ref_gov = {}                 # axis -> governed reference (reference_rate), once started
@@ -153,6 +154,7 @@ class ReferenceController:
         if est.plausible(e):
             self.rejected[a] = 0
             self.level[a] = est.adapt(self.means[a], e)
+            self.degraded[a] = self.design.axes[a].degraded_now(self.level[a], self.degraded[a])
             self.xhat[a] = est.update(prior, e, self.level[a])
             return False
         if self.rejected[a] >= est.reinit_after:
@@ -203,13 +205,12 @@ class ReferenceController:
     def solve_active_set(self, a: str, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
         """(z, working set, status, iterations) of the dual active-set twin, warm-started from the
         last plan's working set shifted one stage (MpcQp.shift: freed slack rows at rest, i.e. at
-        their bound; without a plan the QP's cold working set); from the axis' degraded gain level on
-        (config [degraded]) the QP with the wider angle rows. z: the full plan, as the C computes
-        it."""
+        their bound; without a plan the QP's cold working set); in degraded sensing (config
+        [degraded], AxisDesign.degraded_now) the QP with the wider angle rows. z: the full plan, as the C
+        computes it."""
         ax = self.design.axes[a]
         warm = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)[1] if a in self.plan else None
-        degraded = ax.degraded is not None and self.level[a] >= ax.degraded_level
-        sol = active_set.solve(ax.degraded if degraded else ax.active_set, theta, warm)
+        sol = active_set.solve(ax.degraded if self.degraded[a] else ax.active_set, theta, warm)
         return sol.z.copy(), sol.signs, sol.status, sol.iterations
 
     def govern(self, a: str, r: float, y: float) -> float:
