@@ -101,3 +101,16 @@ def noise_budget(ax: AxisDesign, sensor_sigma: np.ndarray, multiple: float, leve
     var_e = Ce @ X @ Ce.T + De @ Vnu @ De.T
     return NoiseBudget(ax.name, multiple, level, np.sqrt(np.diag(X)[:n]), np.sqrt(np.diag(var_e)),
                        float(np.sqrt(var_v[0, 0])), rho)
+
+
+def sensor_shares(ax: AxisDesign, sensor_sigma: np.ndarray, multiple: float) -> np.ndarray:
+    """(m, n): the share of sensor i's noise in state j's stationary variance, every sensor at
+    `multiple` times sensor_sigma (n,) and the estimator at the gain the whole noise holds
+    (noise_level). The loop is linear and the sensors' noises independent, so each state's
+    variance is the sum of one budget per sensor and its shares sum to 1."""
+    sigma = np.asarray(sensor_sigma, dtype=float)
+    level = noise_level(ax, multiple)
+    total = noise_budget(ax, sigma, multiple, level).state_sigma ** 2
+    alone = [noise_budget(ax, np.where(np.arange(len(sigma)) == i, sigma, 0.0), multiple, level).state_sigma ** 2
+             for i in range(len(sigma))]
+    return np.array(alone) / total

@@ -52,7 +52,7 @@ UNITS = {"w": "rad/s", "v": "m/s", "p": "m"}
 
 
 def cmd_noise_budget(args) -> int:
-    from quadmpc.codegen.noise_budget import noise_budget
+    from quadmpc.codegen.noise_budget import noise_budget, sensor_shares
     cfg = load_config(args.config)
     d = design(cfg)
     try:
@@ -81,6 +81,11 @@ def cmd_noise_budget(args) -> int:
                 states.append(f"{s} {b.state_sigma[j]:.4f} ({b.estimate_sigma[j]:.4f}) {unit}{box}")
             print(f"{a:>3} {m:g}x, {gain}: {', '.join(states)}; v {b.input_sigma:.4f} "
                   f"[box {ax.input_lo:g}, {ax.input_hi:g}]")
+            out = ax.sub.output
+            if m > 0 and np.isfinite(b.state_sigma[out]):
+                shares = sensor_shares(ax, sigma, m)[:, out]
+                print(f"      {ax.sub.states[out]}'s variance by sensor: "
+                      + ", ".join(f"{s} {100 * f:.0f} %" for s, f in zip(ax.sub.states, shares)))
     return 0
 
 

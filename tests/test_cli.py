@@ -29,11 +29,14 @@ def test_design_json(tmp_path, capsys):
 
 
 def test_noise_budget_prints_every_axis_and_multiple(capsys):
-    """One line per axis and noise multiple, with each state's sigma beside its bound; a multiple
-    that is not a number >= 0 is refused with the option named."""
+    """One line per axis and noise multiple, with each state's sigma beside its bound, and under it
+    the output's variance by sensor; a multiple that is not a number >= 0 is refused with the
+    option named."""
     assert main(["noise-budget", "--config", "flight", "--multiples", "1,10"]) == 0
-    lines = capsys.readouterr().out.splitlines()[1:]
+    out = capsys.readouterr().out.splitlines()[1:]
+    lines = out[0::2]
     assert [line.split()[:2] for line in lines] == [[a, m] for a in ("x", "y", "z", "yaw") for m in ("1x,", "10x,")]
+    assert out[3].strip() == "px's variance by sensor: wy 35 %, pitch 46 %, vx 16 %, px 2 %"
     assert "noise level 3's gain (8x)" in lines[1] and "roll 0.0323 (0.0104) rad [bound 0.035, in the QP 0.0324]" in lines[3]
     for bad in ("1,abc", "-1", "inf"):
         assert main(["noise-budget", "--multiples", bad]) == 2

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
-from quadmpc.codegen.noise_budget import noise_budget, noise_level
+from quadmpc.codegen.noise_budget import noise_budget, noise_level, sensor_shares
 
 STEPS, BURN_IN, TOLERANCE = 60_000, 500, 0.05
 
@@ -90,3 +90,19 @@ def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
     assert noise_budget(x, sigma, 10.0).state_sigma[3] == pytest.approx(0.274, abs=5e-4)
     angle_only = np.where(np.arange(len(sigma)) == j, sigma, 0.0)
     assert noise_budget(ax, angle_only, 10.0).state_sigma[j] == pytest.approx(0.021, abs=5e-4)
+
+
+def test_the_position_wander_is_the_attitude_sensors():
+    """The README's numbers ("Stress that does not (yet)"): at ten times the noise, the flight
+    profile's px variance is 35 % the rate gyro's noise, 46 % the angle's, 16 % the velocity's and
+    2 % the position's. Every axis' shares, at 1x and at 10x, sum to 1 (the loop is linear and the
+    sensors independent; a sensor's budget at another gain than the whole noise holds would not)."""
+    cfg = load_config("flight")
+    d = design(cfg)
+    for ax in d.axes.values():
+        sigma = np.array([cfg.sensors.sigma(s) for s in ax.sub.states])
+        for m in (1.0, 10.0):
+            np.testing.assert_allclose(sensor_shares(ax, sigma, m).sum(axis=0), 1.0, rtol=1e-9)
+    x = d.axes["x"]
+    shares = sensor_shares(x, np.array([cfg.sensors.sigma(s) for s in x.sub.states]), 10.0)[:, x.sub.output]
+    assert np.round(100 * shares) == pytest.approx([35, 46, 16, 2])
