@@ -58,6 +58,7 @@ class AxisDesign:
                                            # (x, y: the same rows and matrices, other el / eu); None: off
     degraded_level: int = 0    # the estimator's gain level (Estimator.update) from which it solves
     degraded_hold: int = 0     # and down to which it keeps solving it, once entered (degraded_now)
+    degraded_qp: MpcQp | None = None       # the QP `degraded` is the active-set form of
 
     def degraded_now(self, level: int, before: bool) -> bool:
         """Whether the axis solves its degraded QP after an update at gain `level` (before: whether
@@ -206,7 +207,7 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     bounds, ref_bound = plausibility_bounds(config, sub)
     cap, tolerances = config.active_set.max_iter[sub.name], config.active_set.tolerances
     nominal = active_set_qp(qp, cap, tolerances)
-    degraded = None
+    degraded = wide_qp = None
     if config.degraded.noise_level and est is not None and est.noise_levels:
         # the same QP with the angle rows at the degraded bound; Xf, inside the nominal box, stays
         # admissible and invariant inside the wider one, so only the rows' bounds change
@@ -225,7 +226,7 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     return AxisDesign(sub.name, sub, ac.N, ac.max_iter, step, Q, ac.R, K, P, lo, hi, smin, smax, margin, est,
                       d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name), nominal,
                       bounds, ref_bound, wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name),
-                      degraded=degraded,
+                      degraded=degraded, degraded_qp=wide_qp,
                       degraded_level=est.rate_levels + config.degraded.noise_level if degraded else 0,
                       degraded_hold=est.rate_levels + config.degraded.hold_level if degraded else 0)
 

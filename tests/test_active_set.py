@@ -52,6 +52,9 @@ FLOAT_SOLVED = {"x": 0.998, "y": 0.998, "z": 0.999, "yaw": 0.999}
 FLIGHT_SAMPLES = 20_000
 FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 2e-7}
 FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 1e-5}
+# the degraded-sensing QPs ([degraded], the angle rows at 0.07 rad): one y sample of the 20 000 at
+# 3.0e-5 (the rest as the nominal QPs' p95); the issue's float target, 1e-4, is the bound
+FLIGHT_MAX_DEGRADED = {"double": DOUBLE_TOL, "float": 1e-4}
 FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 2e-7}           # largest |z0 - z0*|
 FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-7}
 FLIGHT_SOLVED = {"double": 1.0, "float": 0.9995}
@@ -173,21 +176,26 @@ def test_float_build_stays_close(builds, samples, uncapped, axis):
     assert np.percentile(err, 95) <= FLOAT_P95[axis] and err.max() <= FLOAT_MAX[axis]
 
 
+@pytest.mark.parametrize("degraded", [False, True])
 @pytest.mark.parametrize("axis", ["x", "y"])
-def test_flight_profile_float_build_is_accurate(axis):
+def test_flight_profile_float_build_is_accurate(axis, degraded):
     """The flight profile's soft x/y QPs (configs/flight.toml: l2_weight 1e3, whose working sets are
     well conditioned where 3e5's are not, and l1_weight 300, which bounds the slacks' multipliers),
     cold: the double build solves every one exactly (no exchange of nearly dependent rows ends it
     as a cycle), the float build almost every one, its plan at the p95 and its first input within
-    the float rounding of DAQP's (the final check on the data's two parts, compensated)."""
+    the float rounding of DAQP's (the final check on the data's two parts, compensated). The same
+    for its degraded-sensing QPs (quad_qp_x_degraded: the angle rows at 0.07 rad; the parameters
+    feasible there), with a largest plan error within the issue's float target."""
     d = design(bench_qp.uncapped_config(load_config("flight").effective))
-    theta, ex, _ = FeasibleSampler(d, axis, seed=7).sample(FLIGHT_SAMPLES)
+    view = bench_qp.degraded_view(d) if degraded else d
+    theta, ex, _ = FeasibleSampler(view, axis, seed=7).sample(FLIGHT_SAMPLES)
+    largest = FLIGHT_MAX_DEGRADED if degraded else FLIGHT_MAX
     for real in ("double", "float"):
-        r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta)
+        r = ActiveSetC(generated_dir(d.config, real)).solve(axis, theta, degraded=degraded)
         ok = r["status"] == st.SOLVED
         assert ok.mean() >= FLIGHT_SOLVED[real], real
         err = np.abs(r["z"] - ex.z).max(axis=1)[ok]
-        assert err.max() <= FLIGHT_MAX[real] and np.percentile(err, 95) <= FLIGHT_P95[real], real
+        assert err.max() <= largest[real] and np.percentile(err, 95) <= FLIGHT_P95[real], real
         e0 = np.abs(r["z0"] - ex.z[:, 0])[ok]
         assert e0.max() <= FLIGHT_Z0[real] and np.percentile(e0, 95) <= FLIGHT_Z0_P95[real], real
 

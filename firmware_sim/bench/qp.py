@@ -8,7 +8,8 @@ DAQP, the generated OSQP and osqp-python, in one process pinned to one core.
    sample (a reference jump); every optimum against DAQP's (exact, primal_tol 1e-10): the largest
    error of the plan z, of the first input z0 the C computes, the same active set where the
    solution is not degenerate; the largest iteration counts, which set the caps. Then the same on
-   the x/y QPs of the flight profile (its l2_weight), under the key "flight".
+   the x/y QPs of the flight profile (its l2_weight), under the key "flight", and on its
+   degraded-sensing x/y QPs (the angle rows at [degraded] max_abs_angle), "flight_degraded".
 2. recorded (results/bench_qp.json): the axis QPs of the closed loops P1, R1 and T1 (recorded with
    the Python reference controller of the default config, bench.linear.record), every solver
    warm-started along each sequence from its own last solution shifted one stage (DAQP through its
@@ -29,12 +30,13 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import daqp
 import numpy as np
 from quadmpc.codegen.config import AXES, load_config
-from quadmpc.codegen.design import design
+from quadmpc.codegen.design import Design, design
 from quadmpc.codegen.osqp_setup import make_solver
 from quadmpc.firmware_sim.bench.linear import record
 from quadmpc.firmware_sim.bench.qp_samples import DAQP_INF, EXACT_TOL, FeasibleSampler, Oracle
@@ -103,11 +105,20 @@ def exact_active_set(aq, theta: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, 
     return signs, clear
 
 
-def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = None) -> dict:
+def degraded_view(d: Design) -> Design:
+    """Design d with each axis' [degraded] QP (x, y of the flight profile) in place of its nominal
+    one, for the sampler and the oracle; the C holds it as quad_qp_<axis>_degraded."""
+    return replace(d, axes={a: ax if ax.degraded is None else replace(ax, qp=ax.degraded_qp, active_set=ax.degraded)
+                            for a, ax in d.axes.items()})
+
+
+def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = None,
+            degraded: bool = False) -> dict:
     """Part 1 (see the module docstring), on `axes` of the default config or of the effective tree
-    `base` (e.g. with another [soft_constraints] l2_weight), caps lifted."""
+    `base` (e.g. with another [soft_constraints] l2_weight), caps lifted; degraded: the axes'
+    [degraded] QPs (their feasible parameters: within the wider angle bound)."""
     cfg = uncapped_config(base)
-    d = design(cfg)
+    d = degraded_view(design(cfg)) if degraded else design(cfg)
     builds = {real: ActiveSetC(generated_dir(cfg, real)) for real in ("double", "float")}
     out = {}
     for a in axes:
@@ -120,7 +131,7 @@ def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = 
         entry = {"samples": count, "acceptance": acceptance, "nondegenerate": int(clear.sum())}
         cold = {}
         for real, c in builds.items():
-            r = cold[real] = c.solve(a, theta)
+            r = cold[real] = c.solve(a, theta, degraded=degraded)
             solved = r["status"] == 0
             err = np.abs(r["z"] - ex.z).max(axis=1)
             e0 = np.abs(r["z0"] - ex.z[:, 0])
@@ -136,13 +147,13 @@ def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = 
         feasible = ex1.flag == 1
         for real, c in builds.items():
             warm = np.array([qp.shift(np.zeros(qp.nz), s)[1] for s in cold[real]["set"]])
-            r = c.solve(a, nxt, warm)
+            r = c.solve(a, nxt, warm, degraded)
             ok = feasible & (r["status"] == 0)
             err = np.abs(r["z"] - ex1.z).max(axis=1)
             entry[real]["warm_successor"] = {"feasible": int(feasible.sum()), "solved": int(ok.sum()),
                                              "iterations_max": int(r["iterations"][feasible].max()),
                                              "max_abs_error": float(err[ok].max())}
-            r = c.solve(a, theta, np.roll(warm, 1, axis=0))
+            r = c.solve(a, theta, np.roll(warm, 1, axis=0), degraded)
             ok = r["status"] == 0
             err = np.abs(r["z"] - ex.z).max(axis=1)
             entry[real]["warm_unrelated"] = {"solved": int(ok.sum()), "iterations_max": int(r["iterations"].max()),
@@ -295,6 +306,10 @@ def run(out_dir: Path | None = None, count: int = SAMPLES) -> dict:
     samples["flight"] = sampled(count, axes=FLIGHT_AXES, base=flight.effective)
     _print_samples(f"the same on the flight profile's soft x/y QPs (configs/flight.toml: l2_weight "
                    f"{flight.soft.l2_weight:g}); {time.perf_counter() - t0:.0f} s", samples["flight"])
+    t0 = time.perf_counter()
+    samples["flight_degraded"] = sampled(count, axes=FLIGHT_AXES, base=flight.effective, degraded=True)
+    _print_samples(f"the same on the flight profile's degraded-sensing x/y QPs ([degraded]: the angle rows at "
+                   f"{flight.degraded.max_abs_angle:g} rad); {time.perf_counter() - t0:.0f} s", samples["flight_degraded"])
     samples["census"] = census(design(flight))
     print(f"\ncertification census (module docstring), the flight profile, {CENSUS} cold twin solves per axis:")
     for a, c in samples["census"].items():

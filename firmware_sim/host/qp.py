@@ -11,6 +11,7 @@ small host-only shim around the calls (clock_gettime, microseconds).
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -27,19 +28,19 @@ static double elapsed_us(const struct timespec *a, const struct timespec *b)
 """
 
 ACTIVE_SET_CDEF = """
-void qp_batch(int axis, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
+void qp_batch(int index, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
               quad_real *lam, quad_real *z, quad_real *z0, int *status, int *iterations, double *us);
 """
 
 ACTIVE_SET_SHIM = CLOCK + """
 #include "quad_qp.h"
-static const quad_qp_data *const AXIS[4] = { &quad_qp_x, &quad_qp_y, &quad_qp_z, &quad_qp_yaw };
+static const quad_qp_data *const QPS[] = { %s };
 
-/* count solves of one axis: theta (count x nt), warm (count x nc, or NULL: cold) */
-static void qp_batch(int axis, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
+/* count solves of QPS[index]: theta (count x nt), warm (count x nc, or NULL: cold) */
+static void qp_batch(int index, int count, const quad_real *theta, const quad_real *warm, quad_real *set,
                      quad_real *lam, quad_real *z, quad_real *z0, int *status, int *iterations, double *us)
 {
-    const quad_qp_data *qp = AXIS[axis];
+    const quad_qp_data *qp = QPS[index];
     struct timespec a, b;
     int i;
     for (i = 0; i < count; i++) {
@@ -102,20 +103,25 @@ class ActiveSetC:
     def __init__(self, gen_dir: Path):
         gen_dir = Path(gen_dir).resolve()
         lib = build_library(gen_dir)
+        header = (gen_dir / "quad_qp.h").read_text()
+        self.qps = re.findall(r"^extern const quad_qp_data (\w+);", header, re.MULTILINE)   # the axes' QPs
         cdef = header_cdef(gen_dir / "quad_qp.h") + ACTIVE_SET_CDEF
-        self.module = build_extension(f"quad_qp_{real_type(gen_dir)}", cdef, ACTIVE_SET_SHIM,
+        shim = ACTIVE_SET_SHIM % ", ".join(f"&{name}" for name in self.qps)
+        self.module = build_extension(f"quad_qp_{real_type(gen_dir)}", cdef, shim,
                                       include_dirs=[gen_dir], objects=[lib])
         self.real = real_type(gen_dir)
         self.dtype = np.float32 if self.real == "float" else np.float64
 
-    def solve(self, axis: str, theta: np.ndarray, warm: np.ndarray | None = None) -> dict:
-        """Solve the QPs of `axis` at parameters theta (K, nt), each from its warm working set
-        (K, nc: signs per row) or cold (None). Arrays per solve: status, iterations, z0, set (K, nc),
-        lam (K, nc), the plan z (K, nz) (as float64) and the solve's time us (microseconds, C clock)."""
+    def solve(self, axis: str, theta: np.ndarray, warm: np.ndarray | None = None, degraded: bool = False) -> dict:
+        """Solve the QPs of `axis` (degraded: its [degraded] QP, quad_qp_x_degraded) at parameters
+        theta (K, nt), each from its warm working set (K, nc: signs per row) or cold (None). Arrays
+        per solve: status, iterations, z0, set (K, nc), lam (K, nc), the plan z (K, nz) (as float64)
+        and the solve's time us (microseconds, C clock)."""
         ffi, lib = self.module.ffi, self.module.lib
         theta = np.ascontiguousarray(np.atleast_2d(theta), dtype=self.dtype)
         K = theta.shape[0]
-        data = getattr(lib, f"quad_qp_{axis}")
+        name = f"quad_qp_{axis}_degraded" if degraded else f"quad_qp_{axis}"
+        data = getattr(lib, name)
         nc = data.nc
         out = {"set": np.zeros((K, nc), self.dtype), "lam": np.zeros((K, nc), self.dtype), "z": np.zeros((K, data.nz), self.dtype),
                "z0": np.zeros(K, self.dtype), "status": np.zeros(K, np.intc), "iterations": np.zeros(K, np.intc),
@@ -123,7 +129,7 @@ class ActiveSetC:
         if warm is not None:
             warm = np.ascontiguousarray(warm, dtype=self.dtype)       # kept alive through the call
         w = ffi.NULL if warm is None else _ptr(ffi, warm, "quad_real")
-        lib.qp_batch(AXES.index(axis), K, _ptr(ffi, theta, "quad_real"), w, _ptr(ffi, out["set"], "quad_real"),
+        lib.qp_batch(self.qps.index(name), K, _ptr(ffi, theta, "quad_real"), w, _ptr(ffi, out["set"], "quad_real"),
                      _ptr(ffi, out["lam"], "quad_real"), _ptr(ffi, out["z"], "quad_real"), _ptr(ffi, out["z0"], "quad_real"),
                      _ptr(ffi, out["status"], "int"), _ptr(ffi, out["iterations"], "int"), _ptr(ffi, out["us"], "double"))
         return {k: (v.astype(float) if v.dtype != np.intc else v.astype(int)) for k, v in out.items()}
