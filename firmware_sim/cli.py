@@ -228,7 +228,13 @@ def cmd_target(args) -> int:
     from quadmpc.firmware_sim.target.measure import MEASUREMENTS, measure
     from quadmpc.firmware_sim.target.summary import print_report
     parts = tuple(args.parts.split(",")) if args.parts else tuple(MEASUREMENTS)
-    print_report(measure(parts=parts))
+    unknown = [p for p in parts if p not in MEASUREMENTS]
+    if unknown:
+        print(f"quadmpc target: --parts {args.parts!r}: unknown {', '.join(unknown)}; allowed: "
+              f"{', '.join(MEASUREMENTS)}", file=sys.stderr)
+        return 2
+    results = measure(parts=parts)
+    print_report({p: results[p] for p in parts})     # results/target.json keeps the other parts' last runs
     return 0
 
 

@@ -43,6 +43,13 @@ def test_noise_budget_prints_every_axis_and_multiple(capsys):
         assert "--multiples" in capsys.readouterr().err
 
 
+def test_target_refuses_an_unknown_part_by_name(capsys):
+    """A part make target does not measure is refused with the allowed ones, before any build."""
+    assert main(["target", "--parts", "linear,flash"]) == 2
+    err = capsys.readouterr().err
+    assert "--parts 'linear,flash': unknown flash" in err and "linear_active_set" in err
+
+
 @pytest.mark.parametrize("controller", ["python", "c"])
 def test_sil_writes_metrics_and_trajectory(tmp_path, controller, default_design):
     out = tmp_path / controller
