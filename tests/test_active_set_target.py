@@ -1,7 +1,9 @@
 """The linear MPC with the dual active-set solver on the Cortex-M4F target (issue 12, point 5): what
-`quadmpc target --parts linear_active_set` writes to results/target.json, against its targets.
-Instruction counts are repeatable, so they are asserted."""
+`quadmpc target --parts linear_active_set` (configs/flight.toml) and `linear_active_set_10hz`
+(configs/flight_10hz.toml) write to results/target.json, against their targets. Instruction counts
+are repeatable, so they are asserted."""
 import subprocess
+from pathlib import Path
 
 import pytest
 from quadmpc.codegen.config import load_config
@@ -16,10 +18,10 @@ RAM_TARGET = 32 * 1024          # bytes: .data + .bss + measured stack (issue 12
 MEDIAN_TARGET = 100_000         # instructions per step at the median (issue 12; measured 93 k; the goal: 60 k)
 
 
-@pytest.fixture(scope="module")
-def result():
+@pytest.fixture(scope="module", params=["flight", "flight_10hz"])
+def result(request):
     tools.ensure_toolchain()
-    return measure.measure_linear_active_set()
+    return measure.measure_linear_active_set(request.param)
 
 
 def test_build_is_clean_and_needs_only_float_libm():
@@ -35,7 +37,7 @@ def test_build_is_clean_and_needs_only_float_libm():
 def test_steps_fit_the_targets(result):
     """Every step of P1, R1 and T1: median within 100 k instructions, max within the [target]
     budget, the PIL bit-identical to the host float build."""
-    budget = load_config("flight").target.budget_instructions
+    budget = load_config(Path(result["config"]).stem).target.budget_instructions
     ins = result["instructions_per_step"]
     assert ins["steps"] > 800
     assert ins["median"] <= MEDIAN_TARGET and ins["max"] <= budget
@@ -44,11 +46,11 @@ def test_steps_fit_the_targets(result):
 
 
 def test_every_axis_at_its_cap_fits_the_budget(result):
-    """configs/flight.toml's caps: a step posing every axis its hardest sampled QP runs x, y and z to
-    their caps (measured), yaw finishes below its cap and is extended to it; within the budget, and
-    the controller's RAM within 32 kB."""
-    cfg = load_config("flight")
+    """The profile's caps: a step posing every axis its hardest sampled QP runs x, y and z to their
+    caps (measured), and yaw too at 10 Hz (cap 15; at 5 Hz it finishes below its 25 and is extended
+    to it); within the budget, and the controller's RAM within 32 kB."""
+    cfg = load_config(Path(result["config"]).stem)
     assert result["caps"] == cfg.active_set.max_iter
-    assert result["measured_at_cap"] == {"x": True, "y": True, "z": True, "yaw": False}
+    assert result["measured_at_cap"] == {"x": True, "y": True, "z": True, "yaw": cfg.Ts == 0.1}
     assert result["every_axis_at_cap"] <= cfg.target.budget_instructions
     assert result["ram_bytes"] <= RAM_TARGET

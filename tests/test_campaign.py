@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from quadmpc.codegen.config import load_config
 from quadmpc.codegen.resources import CAMPAIGNS
 from quadmpc.firmware_sim.cli import main
 from quadmpc.firmware_sim.loop.campaign import (
@@ -31,7 +32,10 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
     assert sorted(SPEC_CAMPAIGNS) == sorted(p.stem for p in CAMPAIGNS.glob("*.toml"))
     for name in SPEC_CAMPAIGNS:
         c = load_campaign(name)
-        assert c.name == name and c.runs == 1000 and c.controller == name.rsplit("_", 1)[1]
+        kind = name.rsplit("_", 1)[1]          # c, c10hz (the flight profile at 10 Hz) or nmpc
+        assert c.name == name and c.runs == 1000 and c.controller == kind.removesuffix("10hz")
+        if kind == "c10hz":
+            assert c.config.Ts == 0.1 and c.config.hash == load_config("delay_10hz" if "delay" in name else "flight_10hz").hash
         d = c.dispersion
         # SPEC §7 nominal dispersions: mass and inertia +-10 %, rotor gain +-5 %, bias in [-0.1, 0.1]
         assert (d.mass.lo, d.mass.hi, d.inertia.lo, d.inertia.hi) == (0.9, 1.1, 0.9, 1.1)

@@ -1,5 +1,6 @@
-"""SPEC §7 acceptance at small counts: the linear C of the campaigns' profile (configs/flight.toml,
-the active-set solver) holds up at the nominal level and does not diverge at the stress levels.
+"""SPEC §7 acceptance at small counts: the linear C of the campaigns' profiles (configs/flight.toml,
+the active-set solver, at 5 Hz; configs/flight_10hz.toml, the same at 10 Hz: the *_c10hz campaigns)
+holds up at the nominal level and does not diverge at the stress levels.
 
 The full counts (1000 runs each) are `make campaign`; these fly the first runs of the same built-in
 campaign files, so each run here is the run of that index there. The measured rate over the full
@@ -13,14 +14,15 @@ import math
 import pytest
 from quadmpc.firmware_sim.loop.campaign import first_runs, fly_record, load_campaign, run_final_error
 
-NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8}
+NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8, "t1_nominal_c10hz": 20, "p1_nominal_c10hz": 8}
 # t1_rate_noise_c flies 20: the first 20 hold up only with the rate estimate starting at rest at
 # power-up (runs 14 and 21 then had an axis unsolved from step 0) and the rate-noise adaptation
 # (without it 18 of 1000 did). t1_noise10x_c flies 40: 1 % of its 1000 runs still end 1.0-1.4 m off
 # (README, "Does it hold up?"), the first at run 41; with [degraded] off (the nominal angle bound at
-# every noise level) run 30 did too.
+# every noise level) run 30 did too. At 10 Hz every run of t1_noise10x_c10hz ends within 1 m.
 STRESS = {"t1_delay_c": 5, "t1_gust_c": 5, "t1_rotor80_c": 5, "t1_glitch5_c": 5, "t1_glitch20_c": 5,
           "t1_glitch60_c": 5, "t1_rate_noise_c": 20, "t1_noise10x_c": 40}
+STRESS.update({f"{name}10hz": n for name, n in STRESS.items()})
 
 
 def records(name: str, n: int) -> list[dict]:

@@ -83,7 +83,7 @@ from tqdm import tqdm
 # on T1 and P1, then each stress level on T1, each for the linear C and the NMPC.
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",
-    "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in ("c", "nmpc"))
+    "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in ("c", "c10hz", "nmpc"))
 CAMPAIGN_CONTROLLERS = tuple(k for k in CONTROLLERS if k != "pil")
 REALS = ("float", "double")
 _TOP_KEYS = ("name", "scenario", "controller", "real", "config", "duration_s", "runs", "seed",

@@ -7,6 +7,8 @@ Budgets come from the config's [target] table. `measure()` writes results/target
 from __future__ import annotations
 
 import json
+import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -472,13 +474,14 @@ def active_set_worst_case(cfg, d) -> dict:
             "final_iteration": dict(zip(AXES, np.where(short, final, 0).tolist()))}
 
 
-def measure_linear_active_set() -> dict:
+def measure_linear_active_set(config: str = "flight") -> dict:
     """The linear MPC with the dual active-set solver on the default design (default tuning, no
-    reference governor), as configs/flight.toml flies it (the solver, caps within the budget):
-    instructions per step over every step of P1, R1 and T1 (lockstep with the host float build,
-    parity), the worst case with every axis at its cap (active_set_worst_case), footprint."""
+    reference governor), as configs/flight.toml flies it (the solver, caps within the budget), or
+    as another profile of it (configs/flight_10hz.toml): instructions per step over every step of
+    P1, R1 and T1 (lockstep with the host float build, parity), the worst case with every axis at
+    its cap (active_set_worst_case), footprint."""
     ensure_toolchain()
-    cfg = load_config("flight")
+    cfg = load_config(config)
     d = design(cfg)
     gen = generated_dir(cfg, "float")
     host = CController(gen)
@@ -493,7 +496,7 @@ def measure_linear_active_set() -> dict:
         stack_used, _ = stack_probe(pil)
     fp = footprint(fw, stack_used)
     every = np.concatenate(steps)
-    result = {"config": "configs/flight.toml",
+    result = {"config": f"configs/{config}.toml",
               "machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
                          f"{version([QEMU, '--version'])}", "cflags": list(fw.cflags),
               "budget": cfg.target.budget_instructions, "ram_budget_bytes": cfg.target.ram_bytes,
@@ -505,11 +508,15 @@ def measure_linear_active_set() -> dict:
                                        "steps_with_other_status": sum(p["steps_with_other_status"] for p in par.values()),
                                        "steps_with_other_iterations": sum(p["steps_with_other_iterations"]
                                                                           for p in par.values())}}
-    result.update(active_set_worst_case(cfg, d))
+    # a reference governor moves the reference, not the QPs: the worst case is the same QPs' without it
+    # (with it the first step after a reset would not pose the sampled QP)
+    ungoverned = load_config(config, overrides={"axes": {a: {"reference_rate": math.inf} for a in AXES}})
+    result.update(active_set_worst_case(ungoverned, design(ungoverned)))
     return result
 
 
-MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_set": measure_linear_active_set}
+MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_set": measure_linear_active_set,
+                "linear_active_set_10hz": partial(measure_linear_active_set, "flight_10hz")}
 
 
 def measure(out: Path | None = None, parts=tuple(MEASUREMENTS)) -> dict:

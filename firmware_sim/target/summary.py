@@ -8,8 +8,9 @@ def print_report(results: dict) -> None:
         print_linear_report(results["linear"])
     if "nmpc" in results:
         print_nmpc_report(results["nmpc"])
-    if "linear_active_set" in results:
-        print_linear_active_set_report(results["linear_active_set"])
+    for part in ("linear_active_set", "linear_active_set_10hz"):
+        if part in results:
+            print_linear_active_set_report(results[part])
 
 
 def print_linear_active_set_report(r: dict) -> None:
