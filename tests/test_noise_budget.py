@@ -106,3 +106,17 @@ def test_the_position_wander_is_the_attitude_sensors():
     x = d.axes["x"]
     shares = sensor_shares(x, np.array([cfg.sensors.sigma(s) for s in x.sub.states]), 10.0)[:, x.sub.output]
     assert np.round(100 * shares) == pytest.approx([35, 46, 16, 2])
+
+
+def test_at_10_hz_the_loop_spreads_less():
+    """The README's numbers ("At 10 Hz"): configs/flight_10hz.toml at ten times the noise spreads px
+    by sigma 0.210 m (0.274 at 5 Hz: twice the samples a second) and the pitch by 0.0249 rad, against
+    the QP's angle bound of 0.0330 (the 10 Hz filter's tighter posterior takes less margin)."""
+    cfg = load_config("flight_10hz")
+    ax = design(cfg).axes["x"]
+    sigma = np.array([cfg.sensors.sigma(s) for s in ax.sub.states])
+    b = noise_budget(ax, sigma, 10.0)
+    assert b.level == ax.estimator.rate_levels + 3
+    assert b.state_sigma[3] == pytest.approx(0.210, abs=5e-4)
+    assert b.state_sigma[1] == pytest.approx(0.0249, abs=5e-5)
+    assert ax.state_max[1] - ax.state_margin[1] == pytest.approx(0.0330, abs=5e-5)
