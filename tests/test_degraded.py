@@ -120,3 +120,15 @@ def test_the_wider_bound_holds_through_a_dip_of_the_noise_level():
     assert run_final_error(fly_record(c, 41)["metrics"]) <= 0.9
     sharp = dataclasses.replace(c, config=load_config("flight", overrides={"degraded": {"hold_level": 3}}))
     assert run_final_error(fly_record(sharp, 41)["metrics"]) > 1.0
+
+
+def test_the_10_hz_profile_flies_the_twins_steps_at_ten_times_the_noise():
+    """configs/flight_10hz.toml (Ts = 0.1, the x/y governor, z/yaw caps 15), 5 s of t1_all at 10x
+    noise: x and y reach noise level 3 and fly the degraded QP, and the C double build takes the
+    twin's steps (status, iterations, axis inputs to 1e-6) through the governor, the level
+    adaptation and the hysteresis."""
+    d = design(load_config("flight_10hz"))
+    rows = lockstep(d, TEN_X)
+    for a in ("x", "y"):
+        assert sum(lv[a] >= d.axes[a].degraded_level for _, _, lv in rows) >= 20, a
+    assert_c_equals_twin(rows)
