@@ -324,7 +324,8 @@ def main(argv=None) -> int:
                    help="qp: feasible parameters sampled per axis (default 1e5, as issue 12 asks)")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "
                                    "(results/target.json)", config=False)
-    p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc,linear_active_set,linear_active_set_10hz (default: all)")
+    p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc,linear_active_set,"
+                                               "linear_active_set_10hz (default: all)")
     p = verb("fuzz", cmd_fuzz, "libFuzzer on the generated C (clang from Debian, needs root to install)",
              config=False)
     p.add_argument("--seconds", type=float, default=300, help="fuzzing time of all targets together")

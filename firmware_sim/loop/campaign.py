@@ -80,7 +80,8 @@ from quadmpc.firmware_sim.loop.sensors import Noise
 from tqdm import tqdm
 
 # The campaigns of SPEC §7 (campaigns/*.toml), in the order the tables show them: the nominal level
-# on T1 and P1, then each stress level on T1, each for the linear C and the NMPC.
+# on T1 and P1, then each stress level on T1, each for the linear C (c: the flight profile; c10hz: the
+# same at 10 Hz, configs/flight_10hz.toml) and the NMPC.
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",
     "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in ("c", "c10hz", "nmpc"))
