@@ -52,8 +52,9 @@ FLOAT_SOLVED = {"x": 0.998, "y": 0.998, "z": 0.999, "yaw": 0.999}
 FLIGHT_SAMPLES = 20_000
 FLIGHT_P95 = {"double": DOUBLE_TOL, "float": 2e-7}
 FLIGHT_MAX = {"double": DOUBLE_TOL, "float": 1e-5}
-# the degraded-sensing QPs ([degraded], the angle rows at 0.07 rad): one y sample of the 20 000 at
-# 3.0e-5 (the rest as the nominal QPs' p95); the issue's float target, 1e-4, is the bound
+# the degraded-sensing QPs ([degraded], the angle rows at 0.07 rad): a worst case ten times the
+# nominal QPs' (`quadmpc bench --parts qp`, 1e5 per axis: 2.9e-5 on x, p95 5.2e-8); the issue's
+# float target, 1e-4, is the bound
 FLIGHT_MAX_DEGRADED = {"double": DOUBLE_TOL, "float": 1e-4}
 FLIGHT_Z0 = {"double": DOUBLE_TOL, "float": 2e-7}           # largest |z0 - z0*|
 FLIGHT_Z0_P95 = {"double": DOUBLE_TOL, "float": 1.5e-7}

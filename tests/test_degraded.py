@@ -112,10 +112,10 @@ def test_the_float_build_solves_the_wider_qps_as_the_exact_twin(flight, seed):
 
 def test_the_wider_bound_holds_through_a_dip_of_the_noise_level():
     """Run 41 of t1_noise10x_c (10x noise, the campaign's dispersions; the generated C float): once
-    at noise level 3, y's filter dips to level 2 for one and for three samples (at 3.0 s and 3.8 s
-    into the manoeuvre, in the twin). Held at the wider bound (hold_level 2) the run ends 0.75 m off
-    (measured); back at the nominal bound at every dip (hold_level 3) it ends beyond 1 m (1.08 m,
-    measured): each dip takes away the tilt that braking needs."""
+    at noise level 3, y's filter dips to level 2 for a few samples at a time. Held at the wider
+    bound (hold_level 2) the run ends 0.75 m off (measured); back at the nominal bound at every dip
+    (hold_level 3) it ends beyond 1 m (1.08 m, measured): each dip takes away the tilt that braking
+    needs."""
     c = load_campaign("t1_noise10x_c")
     assert run_final_error(fly_record(c, 41)["metrics"]) <= 0.9
     sharp = dataclasses.replace(c, config=load_config("flight", overrides={"degraded": {"hold_level": 3}}))
