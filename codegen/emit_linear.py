@@ -7,11 +7,14 @@ Layout of the output folder:
     quad_qp.h, quad_qp.c,      ([qp] solver "active_set") the dual active-set solver and its data
     quad_qp_data.c             (codegen.emit_qp); no OSQP source then
     nmpc/                      (with_nmpc) the nonlinear MPC, its own Makefile and manifest
-    manifest.json              config hash, tool versions, QP sizes, SHA-256 and size of every file
+    manifest.json              config hash, tool versions, QP sizes, every file's size, SHA-256 and
+                               pin (codegen.pin: its text, its numbers to a tolerance)
 
 Generation is atomic (everything is written to a temporary sibling folder, which then replaces the
-output folder) and deterministic (no paths, no timestamps; numbers printed in shortest round-trip
-form from values already rounded by the design).
+output folder) and deterministic on a machine (no paths, no timestamps; numbers printed in shortest
+round-trip form from values already rounded by the design). Across machines a number LAPACK computed
+may move in its last digits with the CPU's BLAS kernel: a previous manifest.json in the output folder
+that still pins the new tree (codegen.pin) is kept as it was, so a committed pin stays unchanged.
 """
 from __future__ import annotations
 
@@ -33,7 +36,8 @@ from .estimator import GYRO_ALONE
 from .mpc_qp import round_sig
 from .nmpc_problem import nmpc_problem
 from .osqp_setup import OSQP_STATUS, make_solver
-from .output import OSQP_INFTY, c_number, file_hashes, replace_atomically
+from .output import OSQP_INFTY, c_number, replace_atomically
+from .pin import manifest_files, still_pins
 from .resources import TEMPLATES
 
 PINNED = ("numpy", "scipy", "casadi", "osqp", "jinja2", "cffi")
@@ -172,7 +176,7 @@ def _emit_osqp(d: Design, folder: Path, real: str) -> None:
 
 
 def _manifest(d: Design, out: Path, real: str) -> dict:
-    files = file_hashes(out)
+    files = manifest_files(out)
     manifest = {
         "generator": "quadmpc",
         "config_hash": d.config.hash,
@@ -223,10 +227,29 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
     return manifest
 
 
+def _previous_manifest(path: Path) -> bytes | None:
+    """The bytes of a previous manifest, if there is one that parses as a manifest."""
+    try:
+        data = path.read_bytes()
+        return data if isinstance(json.loads(data).get("files"), dict) else None
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def generate(config: Config, out: str | Path, real: str = "float", with_nmpc: bool = False) -> dict:
-    """Design from `config` and (re)generate the folder `out` atomically; returns the manifest.
+    """Design from `config` and (re)generate the folder `out` atomically; returns the manifest
+    written (out/manifest.json: the previous one when it still pins the new tree).
 
     A failure leaves a previous `out` exactly as it was.
     """
     d = design(config)
-    return replace_atomically(out, lambda folder: write_tree(d, folder, real, with_nmpc))
+    pin = _previous_manifest(Path(out) / "manifest.json")
+
+    def write(folder: Path) -> dict:
+        manifest = write_tree(d, folder, real, with_nmpc)
+        if pin is not None and still_pins(json.loads(pin), manifest, folder):
+            (folder / "manifest.json").write_bytes(pin)
+            return json.loads(pin)
+        return manifest
+
+    return replace_atomically(out, write)

@@ -8,7 +8,7 @@ Layout of the output folder (one solver mode per folder):
                              nonzeros; the glue multiplies by A through code unrolled over its structure)
     quad_nmpc_nlp.c/.h       sqp: CasADi codegen of sqpmethod + qrqp on the whole NLP, and its KKT residual
     Makefile                 builds libquad_nmpc.a with a C compiler alone
-    manifest.json            config hash, tool versions, sizes, SHA-256 and size of every file
+    manifest.json            config hash, tool versions, sizes, every file's size, SHA-256 and pin
 
 CasADi code uses casadi_int = int and casadi_real = the scalar type, and work arrays the caller
 passes: the glue allocates them statically from the sizes in the generated header, so nothing is
@@ -41,7 +41,8 @@ from .nmpc_problem import (
     rk4_jacobian,
     state_bounds,
 )
-from .output import c_number, file_hashes, replace_atomically
+from .output import c_number, replace_atomically
+from .pin import manifest_files
 from .resources import TEMPLATES
 
 SOLVERS = ("rti", "sqp")
@@ -126,7 +127,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
 
 
 def _manifest(prob: NmpcProblem, solver: str, real: str, config_hash: str, out: Path) -> dict:
-    files = file_hashes(out)
+    files = manifest_files(out)
     return {
         "generator": "quadmpc nmpc",
         "config_hash": config_hash,

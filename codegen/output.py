@@ -3,6 +3,7 @@ of the generator itself, and replacing an output folder in one step."""
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import os
 import shutil
@@ -44,6 +45,12 @@ def file_hashes(folder: Path) -> dict:
         files[path.relative_to(folder).as_posix()] = {"sha256": hashlib.sha256(data).hexdigest(),
                                                       "bytes": len(data)}
     return files
+
+
+def tree_digest(folder: Path) -> str:
+    """SHA-256 (16 hex digits) of every file's bytes below `folder`: what keys a build of the tree
+    (its manifest may be a pin made elsewhere, which does not tell this tree's bytes)."""
+    return hashlib.sha256(json.dumps(file_hashes(folder), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def replace_atomically(out: str | Path, write) -> dict:

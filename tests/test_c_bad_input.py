@@ -11,7 +11,7 @@ from conftest import INPUT_TOL, axis_boxes, merged
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.model import IDX
-from quadmpc.codegen.output import file_hashes
+from quadmpc.codegen.pin import manifest_files
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 
 HOVER = np.zeros(12)
@@ -171,7 +171,7 @@ def test_a_failed_bound_update_is_a_solver_error(default_design, tmp_path):
     source.write_text(source.read_text().replace(call, "osqp_update_data_vec(ax->solver, NULL, qp_u, qp_l)"))
     manifest = json.loads((folder / "manifest.json").read_text())
     (folder / "manifest.json").unlink()
-    manifest["files"] = file_hashes(folder)       # the manifest keys the build cache: it describes the copy
+    manifest["files"] = manifest_files(folder)    # the build checks the copy against its manifest
     (folder / "manifest.json").write_text(json.dumps(manifest))
     ctl = CController(folder)
     for _ in range(3):

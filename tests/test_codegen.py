@@ -1,5 +1,4 @@
 """generated/: deterministic, pinned by the committed manifest, atomic, self-contained, boring C."""
-import hashlib
 import json
 import os
 import re
@@ -15,15 +14,16 @@ from quadmpc.codegen import status as st
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.emit_linear import generate
+from quadmpc.codegen.pin import mismatches, settings
 
 ROOT = Path(__file__).resolve().parent.parent
 STANDARD_HEADERS = {"stddef.h", "stdint.h", "math.h"}
 
 
-def generate_in_subprocess(out: Path, real: str, seed: int) -> dict:
-    """`quadmpc generate` in a fresh interpreter with PYTHONHASHSEED=seed: set or dict order that
-    depended on string hashing would change the bytes between processes."""
-    env = dict(os.environ, PYTHONHASHSEED=str(seed))
+def generate_in_subprocess(out: Path, real: str, seed: int, **env) -> dict:
+    """`quadmpc generate` in a fresh interpreter with PYTHONHASHSEED=seed (and `env`): set or dict
+    order that depended on string hashing would change the bytes between processes."""
+    env = dict(os.environ, PYTHONHASHSEED=str(seed), **env)
     subprocess.run([sys.executable, "-m", "quadmpc", "generate", "--out", str(out), "--real", real],
                    check=True, capture_output=True, env=env)
     return json.loads((out / "manifest.json").read_text())
@@ -52,23 +52,55 @@ def test_generation_is_byte_identical_across_processes(trees, real):
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
 
 
-REGENERATE = ("regenerate and commit both pins: .venv/bin/quadmpc generate && .venv/bin/quadmpc generate "
-              "--real double --out build/generated-double && cp build/generated-double/manifest.json "
-              f"{MANIFEST_DOUBLE}")
+REGENERATE = ("regenerate and commit both pins: rm -r generated/* build/generated-double; "
+              ".venv/bin/quadmpc generate && .venv/bin/quadmpc generate --real double --out build/generated-double "
+              f"&& cp build/generated-double/manifest.json {MANIFEST_DOUBLE}")
+PINS = [("float", MANIFEST_FLOAT), ("double", MANIFEST_DOUBLE)]
 
 
-@pytest.mark.parametrize("real, pin", [("a", MANIFEST_FLOAT), ("double", MANIFEST_DOUBLE)])
+@pytest.mark.parametrize("real, pin", PINS)
 def test_committed_manifest_pins_the_generation(trees, real, pin):
-    """The generation of another process reproduces the committed manifest (as git's HEAD has it)
-    entry for entry, and every file it lists hashes to its entry."""
+    """The generation of another process is pinned by the committed manifest (as git's HEAD has
+    it): the same config, tools and sizes, every file's text the same and its numbers within the
+    pin's tolerance (codegen.pin)."""
     pinned = json.loads(committed(pin))
-    folder, manifest = trees[f"{real}-seed"]
-    assert manifest == pinned, f"{pin} (HEAD) is not what the generator makes: {REGENERATE}"
-    assert pinned["config_hash"] == load_config().hash
-    assert pinned["real"] == ("float" if real == "a" else "double")
-    for rel, entry in pinned["files"].items():
-        data = (folder / rel).read_bytes()
-        assert hashlib.sha256(data).hexdigest() == entry["sha256"] and len(data) == entry["bytes"], rel
+    folder, manifest = trees["a-seed" if real == "float" else "double-seed"]
+    assert pinned["config_hash"] == load_config().hash and pinned["real"] == real
+    assert settings(manifest) == settings(pinned), f"{pin} (HEAD) is not what the generator makes: {REGENERATE}"
+    assert mismatches(pinned["files"], folder) == [], f"{pin} (HEAD) does not pin the generation: {REGENERATE}"
+
+
+# OpenBLAS kernels every x86-64 CPU of this project's machines runs (Haswell needs AVX2); on this
+# machine's CPU they sum in different orders and move some design numbers in their 12th digit.
+BLAS_KERNELS = ("Haswell", "Sandybridge", "Nehalem")
+
+
+@pytest.fixture(scope="module")
+def kernel_trees(tmp_path_factory):
+    """`quadmpc generate` of both pinned real types under each BLAS kernel, each into a folder that
+    holds only the committed manifest, as a fresh clone's generated/ does."""
+    base = tmp_path_factory.mktemp("kernels")
+    out = {}
+    for real, pin in PINS:
+        for kernel in BLAS_KERNELS:
+            folder = base / f"{real}-{kernel}"
+            folder.mkdir()
+            (folder / "manifest.json").write_text(committed(pin))
+            generate_in_subprocess(folder, real, 0, OPENBLAS_CORETYPE=kernel)
+            out[real, kernel] = folder
+    return out
+
+
+@pytest.mark.parametrize("real, pin", PINS)
+def test_the_pin_holds_under_other_blas_kernels(kernel_trees, real, pin):
+    """Under every kernel the committed pin holds and generation leaves it byte for byte as it was
+    (so `make generate` leaves git status clean), although the kernels do move numbers: the trees
+    they make are not all byte-identical."""
+    trees = [kernel_trees[real, k] for k in BLAS_KERNELS]
+    for folder in trees:
+        assert (folder / "manifest.json").read_text() == committed(pin), folder.name
+        assert mismatches(json.loads(committed(pin))["files"], folder) == [], folder.name
+    assert len({(folder / "quad_mpc.c").read_bytes() for folder in trees}) > 1
 
 
 def test_no_paths_or_timestamps(trees):

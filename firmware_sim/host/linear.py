@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from quadmpc.codegen.config import Config
 from quadmpc.codegen.emit_linear import generate
-from quadmpc.codegen.output import generator_hash
+from quadmpc.codegen.output import generator_hash, tree_digest
 from quadmpc.firmware_sim.host.cbuild import HOST_CFLAGS, build_extension, header_cdef
 from quadmpc.firmware_sim.paths import cache_dir, cache_lock
 from quadmpc.firmware_sim.protocol import StepResult
@@ -80,7 +80,7 @@ def real_type(gen_dir: Path) -> str:
 
 def build_library(gen_dir: Path, cflags=HOST_CFLAGS) -> Path:
     """Run the generated Makefile out of tree; returns the path of libquad_mpc.a."""
-    key = hashlib.sha256((gen_dir / "manifest.json").read_bytes() + " ".join(cflags).encode()).hexdigest()[:12]
+    key = hashlib.sha256((tree_digest(gen_dir) + " ".join(cflags)).encode()).hexdigest()[:12]
     build = cache_dir("c", key)
     with cache_lock(f"c-{key}"):
         subprocess.run(["make", "-s", "-C", str(gen_dir), f"BUILD={build}", "CC=gcc",

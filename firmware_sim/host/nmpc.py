@@ -27,7 +27,7 @@ from quadmpc.codegen.config import Config, override
 from quadmpc.codegen.emit_linear import generate
 from quadmpc.codegen.emit_nmpc import generate_nmpc, real_cflags
 from quadmpc.codegen.nmpc_problem import nmpc_problem
-from quadmpc.codegen.output import generator_hash
+from quadmpc.codegen.output import generator_hash, tree_digest
 from quadmpc.firmware_sim.host.cbuild import HOST_CFLAGS, build_extension, header_cdef
 from quadmpc.firmware_sim.paths import cache_dir, cache_lock
 from quadmpc.firmware_sim.protocol import StepResult
@@ -71,7 +71,7 @@ def build_flight(tree: str | Path, real: str):
     """Build the flight controller of a generated tree (its Makefile's `make flight`: the linear
     MPCs, the NMPC in nmpc/ and the handover) into a cffi module (.ffi, .lib)."""
     tree = Path(tree)
-    key = hashlib.sha256((tree / "manifest.json").read_bytes() + " ".join(HOST_CFLAGS).encode()).hexdigest()[:12]
+    key = hashlib.sha256((tree_digest(tree) + " ".join(HOST_CFLAGS)).encode()).hexdigest()[:12]
     build = cache_dir("c", f"flight_{key}")
     folders = [tree, tree / "nmpc"]
     cdef = header_cdef(tree / "quad_flight.h", folders) + _SHIM_CDEF.format(info="quad_flight_info")

@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from quadmpc.codegen.output import tree_digest
+from quadmpc.codegen.pin import mismatches
 from quadmpc.firmware_sim.paths import FIRMWARE, cache_dir
 from quadmpc.firmware_sim.target.toolchain import (
     AR,
@@ -77,18 +79,18 @@ class Firmware:
 
 
 def _snapshot(gen_dir: Path, dest: Path, tries: int = 5) -> None:
-    """Copy the generated tree into dest, every file checked against the SHA-256 in its manifest:
+    """Copy the generated tree into dest, the copy checked against the pin of its manifest:
     another process may regenerate (swap out) gen_dir while this one builds from it."""
     for _ in range(tries):
         try:
             manifest = (gen_dir / "manifest.json").read_bytes()
-            for rel, entry in json.loads(manifest)["files"].items():
-                data = (gen_dir / rel).read_bytes()
-                if hashlib.sha256(data).hexdigest() != entry["sha256"]:
-                    raise ValueError(f"{rel} does not match the manifest")
+            files = json.loads(manifest)["files"]
+            for rel in files:
                 (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-                (dest / rel).write_bytes(data)
+                (dest / rel).write_bytes((gen_dir / rel).read_bytes())
             (dest / "manifest.json").write_bytes(manifest)
+            if mismatches(files, dest):
+                raise ValueError(f"{gen_dir} does not match its manifest")
             return
         except (OSError, ValueError):
             shutil.rmtree(dest, ignore_errors=True)
@@ -145,7 +147,7 @@ def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False, fligh
             raise ValueError(f"{gen_dir} holds no flight controller (generate it with the NMPC)")
         if kind.name != "linear" and (profiling or manifest["real"] != "float"):
             raise ValueError("the NMPC and flight firmware are float builds without profiling")
-        out = root / _key(tmp / "src" / "manifest.json", *own, " ".join(cflags), kind.name)
+        out = root / _key(tree_digest(tmp / "src"), *own, " ".join(cflags), kind.name)
         if not (out / "firmware.elf").exists():
             _build(tmp, cflags, kind)
             try:
