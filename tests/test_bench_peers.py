@@ -1,9 +1,11 @@
-"""The glue of `quadmpc bench --parts peers` (fast; no peer venv, no download).
+"""The glue of `quadmpc bench --parts peers` (fast; no peer venv, no download; the peers
+themselves run in test_peer_runs.py).
 
 What the peers' answers are compared against must be right without the peers: the exchange
 format round-trips, the reduced (TinyMPC) problem's exact optimum is our MPC's when the terminal
 set is not binding, DAQP's three ways of solving our axis QPs agree, the acados model and cost are
-ours, the per-axis inputs are recovered from rotor commands, and venv reuse follows the marker.
+ours, the axis inputs compared are the ones the rotors were given, venv reuse follows the marker,
+and a peer that does not run fails the bench.
 """
 import json
 import math
@@ -16,7 +18,9 @@ from quadmpc.codegen.design import design
 from quadmpc.codegen.model import dynamics_casadi
 from quadmpc.codegen.mpc_qp import round_sig
 from quadmpc.codegen.nmpc_problem import POSITION, YAW, nlp_parameter, nmpc_problem
-from quadmpc.firmware_sim.bench.peers import acados_peer, daqp, peer_io, run, tinympc, tinympc_peer, venvs
+from quadmpc.firmware_sim.bench.peers import daqp, run, tinympc, venvs
+from quadmpc.firmware_sim.bench.peers.checks import check
+from quadmpc.firmware_sim.bench.peers.scripts import acados_peer, peer_io, tinympc_peer
 from quadmpc.firmware_sim.reference.linear import merge_and_clip
 
 pytestmark = pytest.mark.peers
@@ -94,11 +98,28 @@ def test_tinympc_effective_problem(d):
     assert np.allclose(P, ax.P, rtol=1e-8) and np.allclose(-K, ax.K, rtol=1e-8)
 
 
-def test_axis_inputs_invert_the_merge(default_design):
+def test_merge_gap_sees_inputs_the_rotors_were_not_given(default_design):
     d = default_design
-    v = np.array([0.05, -0.1, 0.2, 0.03])
-    u = merge_and_clip(d.patterns, d.us, v, 0.0, 1.5)
-    assert np.allclose(daqp.axis_inputs(d.patterns, d.us, u), v, atol=1e-12)
+    p = d.config.plant
+    # the second step saturates: x at its box, yaw larger than the rotors can give (it gives way)
+    v = np.array([[0.05, -0.1, 0.2, 0.03], [0.3, 0.3, 0.3, 5.0]])
+    u = np.array([merge_and_clip(d.patterns, d.us, vk, p.u_min, p.u_max) for vk in v])
+    assert daqp.merge_gap(d, {"v": v, "u": u}) == 0.0
+    stale = v.copy()
+    stale[1, 0] = -0.01          # an input of an earlier step reported where the fallback acted
+    assert daqp.merge_gap(d, {"v": stale, "u": u}) > 1e-3
+
+
+def test_a_peer_that_does_not_run_fails_the_bench():
+    ok, disagrees = check("ours agree", "ours", True), check("a peer disagrees", "peer", False)
+    ran = {"status": "ran"}
+    result = {"parts": ["linear", "tinympc", "acados"], "checks": [ok, disagrees],
+              "peers": {"tinympc": ran, "acados": ran}}
+    assert run.failures(result) == []                       # a [peer] check is reported, not a failure
+    result["peers"] = {"tinympc": {"status": "failed", "error": "`python tinympc_peer.py` exited 1:\ntrace"}}
+    assert run.failures(result) == ["peer tinympc failed: `python tinympc_peer.py` exited 1:", "peer acados not run"]
+    result = {"parts": ["linear"], "checks": [ok, check("our accuracy", "ours", False)], "peers": {}}
+    assert run.failures(result) == ["[ours] our accuracy"]
 
 
 def test_acados_model_and_cost_are_ours():

@@ -6,11 +6,12 @@ import json
 import os
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 from quadmpc.codegen.nmpc_problem import nlp_parameter, nmpc_problem
-from quadmpc.firmware_sim.bench.peers import peer_io
 from quadmpc.firmware_sim.bench.peers.checks import ACCURACY, check, err_stats
+from quadmpc.firmware_sim.bench.peers.scripts import peer_io
 from quadmpc.firmware_sim.bench.peers.venvs import PeerUnavailable, run_peer, tail, venv_record
 from quadmpc.firmware_sim.host.nmpc import NmpcC
 from quadmpc.firmware_sim.loop.metrics import stats
@@ -62,7 +63,7 @@ def nmpc_replay(ctl, segments, c_clock: bool) -> tuple[np.ndarray, np.ndarray]:
 def acados_env(env: dict) -> dict:
     """The environment acados needs: its install folder as ACADOS_SOURCE_DIR (headers, libraries,
     t_renderer), the libraries on LD_LIBRARY_PATH, its acados_template importable."""
-    r = subprocess.run([env["python"], "-c", "import acados, os; print(os.path.dirname(acados.__file__))"],
+    r = subprocess.run([env["python"], "-P", "-c", "import acados, os; print(os.path.dirname(acados.__file__))"],
                        capture_output=True, text=True)
     if r.returncode != 0:
         raise PeerUnavailable(f"acados: cannot locate the package: {tail(r.stderr)}")
@@ -200,23 +201,28 @@ def nmpc_tables(ours: dict, acados: dict | None, ipopt: dict) -> tuple[dict, lis
     return out, checks
 
 
-def acados_part(cfg, ours: dict, env: dict) -> dict:
+def solve_with_acados(cfg, horizons: dict, env: dict, folder: Path) -> tuple[dict, float]:
+    """The "acados-result" document of acados_peer.py run in env's venv on the NMPC of cfg for
+    horizons (N -> segments, each {"name", "p": its NLP parameters}), the exchange files, run
+    log and acados' generated code in folder; and the script's wall time (s)."""
     prob = nmpc_problem(cfg, NMPC_HORIZONS[0])
     p = cfg.plant
     doc = {"plant": {"mass": p.mass, "gravity": p.gravity, "inertia": list(p.inertia), "k_F": p.k_F,
                      "k_M": p.k_M, "arm": p.arm},
            "h": prob.h, "Q": prob.Q, "R": prob.R, "us": prob.us, "u_min": prob.u_min, "u_max": prob.u_max,
            "converge_tol": CONVERGE_TOL, "converge_max_iter": CONVERGE_MAX_ITER,
-           "horizons": {str(N): {"segments": [{"name": s["name"], "p": s["p"]} for s in o["segments"]]}
-                        for N, o in ours.items()}}
-    peers = cache_dir("peers")
-    problem_path = peers / "acados_problem.json"
-    result_path = peers / "acados_result.json"
+           "horizons": {str(N): {"segments": segments} for N, segments in horizons.items()}}
+    problem_path = folder / "acados_problem.json"
+    result_path = folder / "acados_result.json"
     result_path.unlink(missing_ok=True)
     peer_io.write(problem_path, "acados-problem", doc)
-    work = peers / "acados_work"
-    wall = run_peer(env["python"], "acados_peer.py", [problem_path, result_path, work], env=acados_env(env),
-                    log=peers / "acados_run.log")
-    res = peer_io.read(result_path, "acados-result")
+    wall = run_peer(env["python"], "acados_peer.py", [problem_path, result_path, folder / "acados_work"],
+                    env=acados_env(env), log=folder / "acados_run.log")
+    return peer_io.read(result_path, "acados-result"), wall
+
+
+def acados_part(cfg, ours: dict, env: dict) -> dict:
+    horizons = {N: [{"name": s["name"], "p": s["p"]} for s in o["segments"]] for N, o in ours.items()}
+    res, wall = solve_with_acados(cfg, horizons, env, cache_dir("peers"))
     return {"status": "ran", "versions": res["versions"], "peer_wall_s": wall, "venv": venv_record(env),
             "mode": "open-loop replay of our sqp C's N1 closed-loop states", "horizons": res["horizons"]}

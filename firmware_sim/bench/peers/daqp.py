@@ -10,10 +10,12 @@ from quadmpc.codegen.config import AXES
 from quadmpc.firmware_sim.bench.peers.checks import ACCURACY, check, err_stats
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 from quadmpc.firmware_sim.loop.metrics import stats
-from quadmpc.firmware_sim.reference.linear import ReferenceController
+from quadmpc.firmware_sim.reference.linear import ReferenceController, merge_and_clip
 
 DAQP_INF = 1e30                              # DAQP's infinity
 EXACT_TOL = 1e-10                            # DAQP primal tolerance of the exact reference
+# merge_gap allowed: double rounding, and float's (tests/test_scenarios.py measured 7.8e-8)
+MERGE_TOL = {"python": 1e-12, "c_double": 1e-12, "c_float": 1e-6}
 
 
 class TimedOsqp:
@@ -44,29 +46,32 @@ class TimedReference(ReferenceController):
         self.solvers = {a: TimedOsqp(s, self.osqp_log[a]) for a, s in self.solvers.items()}
 
 
-def axis_inputs(patterns: np.ndarray, us_hover: float, u: np.ndarray) -> np.ndarray:
-    """The per-axis inputs v (x, y, z, yaw) behind rotor commands u = us + patterns' v (exact
-    when the merge neither scaled yaw nor clipped a rotor)."""
-    return np.linalg.solve(patterns.T, np.asarray(u, dtype=float) - us_hover)
-
-
-def replay_axes(d, ctl, seq: dict) -> dict:
-    """Step ctl over the recorded states: per-axis times (us), statuses, inputs v; for the Python
-    controller also the QP parameters theta of every axis and its own v."""
+def replay_axes(ctl, seq: dict) -> dict:
+    """Step ctl over the recorded states: per-axis times (us), statuses, the axis inputs v it
+    reports (before the merge) and its rotor commands u; for the Python controller also the QP
+    parameters theta of every axis."""
     ctl.reset()
     ctl.set_estimator(seq["estimator"])
-    out = {"axis_us": [], "status": [], "v": [], "theta": [], "v_own": []}
+    out = {"axis_us": [], "status": [], "v": [], "u": [], "theta": []}
     for x, ref in zip(seq["x"], seq["ref"]):
         r = ctl.step(x, ref)
         out["axis_us"].append(list(ctl.axis_us))
         out["status"].append(np.asarray(r.status))
-        out["v"].append(axis_inputs(d.patterns, d.us, r.u))
+        out["v"].append(r.v)
+        out["u"].append(r.u)
         if isinstance(ctl, ReferenceController):
             out["theta"].append({a: ctl.last_theta[a].copy() for a in AXES})
-            out["v_own"].append([ctl.last_v.get(a, np.nan) for a in AXES])
-    for k in ("axis_us", "status", "v", "v_own"):
+    for k in ("axis_us", "status", "v", "u"):
         out[k] = np.array(out[k])
     return out
+
+
+def merge_gap(d, run: dict) -> float:
+    """Largest distance of a run's rotor commands from the merge of the axis inputs it reports:
+    0 up to rounding when those v are what the rotors were given."""
+    p = d.config.plant
+    merged = np.array([merge_and_clip(d.patterns, d.us, v, p.u_min, p.u_max) for v in run["v"]])
+    return float(np.abs(merged - run["u"]).max())
 
 
 def daqp_bounds(qp, theta) -> tuple[np.ndarray, np.ndarray]:
@@ -117,14 +122,13 @@ def daqp_axis(qp, thetas) -> dict:
 def linear_part(cfg, d, seq: dict) -> tuple[dict, dict]:
     """Part 1; returns (result, context for part 2: the Python replay and DAQP's exact inputs)."""
     ref_ctl = TimedReference(d)
-    runs = {"python": replay_axes(d, ref_ctl, seq)}
+    runs = {"python": replay_axes(ref_ctl, seq)}
     ctl_log = ref_ctl.osqp_log            # replay_axes' reset() started a fresh log
     for real in ("double", "float"):
-        runs[f"c_{real}"] = replay_axes(d, CController(generated_dir(cfg, real), profiling=True), seq)
+        runs[f"c_{real}"] = replay_axes(CController(generated_dir(cfg, real), profiling=True), seq)
     py = runs["python"]
-    result = {"scenario": "p1_path", "steps": len(seq["x"]), "axes": {}, "checks": []}
-    merge_err = float(np.nanmax(np.abs(py["v"] - py["v_own"])))
-    result["merge_inversion_error"] = merge_err
+    result = {"scenario": "p1_path", "steps": len(seq["x"]), "axes": {}, "checks": [],
+              "merge_gap": {name: merge_gap(d, r) for name, r in runs.items()}}
     daqp_runs = {}
     print(f"\n=== 1. linear axis QPs of P1 ({len(seq['x'])} steps x 4 axes): DAQP vs osqp-python vs our C ===")
     print("times in us; C and Python: the whole axis step (target, bounds, solve, first input); "
@@ -168,7 +172,7 @@ def linear_part(cfg, d, seq: dict) -> tuple[dict, dict]:
             good = (r["status"][:, i] == 0)
             if not np.array_equal(good, solved):
                 raise RuntimeError(f"axis {a}: {name} solved other steps than the Python controller")
-            v = (r["v_own"][:, i] if name == "python" else r["v"][:, i])[solved][ok]
+            v = r["v"][:, i][solved][ok]
             entry["agreement_vs_exact"][name] = err_stats(np.abs(v - v_exact))
         for name in ("once", "model"):
             entry["agreement_vs_exact"][f"daqp_{name}"] = err_stats(np.abs(dq[f"v_{name}"][ok] - v_exact))
@@ -190,11 +194,11 @@ def linear_part(cfg, d, seq: dict) -> tuple[dict, dict]:
         frac = min(result["axes"][a]["solved_fraction"][name] for a in AXES)
         result["checks"].append(check(f"linear {name}: solved fraction {frac:.3f} >= 0.95 on every axis", "ours",
                                       frac >= 0.95))
-    print(f"(the C's per-axis inputs are recovered from its rotor commands; on the Python controller the "
-          f"recovery misses its own inputs by {merge_err:.1e})")
-    result["checks"].append(check(f"linear: per-axis inputs recovered from rotor commands exactly (Python: "
-                                  f"{merge_err:.1e} <= 1e-9), so the C agreement numbers are valid", "ours",
-                                  merge_err <= 1e-9))
+    gaps = result["merge_gap"]
+    result["checks"].append(check(
+        "linear: the axis inputs compared are the ones the rotors were given (rotor commands vs the merge of "
+        "the reported v: " + ", ".join(f"{n} {g:.1e} <= {MERGE_TOL[n]:g}" for n, g in gaps.items()) + ")",
+        "ours", all(g <= MERGE_TOL[n] for n, g in gaps.items())))
     worst = max(result["axes"][a]["agreement_vs_exact"][f"daqp_{n}"]["max"] for a in AXES for n in ("once", "model"))
     result["checks"].append(check(f"DAQP default settings vs DAQP exact: max {worst:.1e} <= 1e-6", "peer",
                                   worst <= 1e-6))

@@ -30,9 +30,9 @@ Everything is timed in one process pinned to one core (the peers' processes inhe
 A peer that cannot be installed or run is reported LOUDLY and in the JSON with its error; the
 others still run. Every comparison ends in checks: [ours] (our accuracy against the exact
 optimum, our solved fractions, our two NMPC optima agreeing) and [peer] (a peer that ran agrees
-with us). The exit status is non-zero only when an [ours] check fails; a failed [peer] check, like
-a peer that cannot be installed, is printed loudly and kept in the JSON. Results:
-results/bench_peers.json.
+with us). The exit status is non-zero when an [ours] check fails or a peer asked for did not run
+(the JSON's "failures" says which); a failed [peer] check is printed loudly and kept in the JSON.
+Results: results/bench_peers.json.
 """
 from __future__ import annotations
 
@@ -44,15 +44,34 @@ from pathlib import Path
 
 from quadmpc.codegen.config import load_config
 from quadmpc.firmware_sim.bench.linear import record
-from quadmpc.firmware_sim.bench.peers import peer_io
 from quadmpc.firmware_sim.bench.peers.acados import NMPC_HORIZONS, acados_part, ipopt_part, nmpc_ours, nmpc_tables
 from quadmpc.firmware_sim.bench.peers.daqp import linear_part
+from quadmpc.firmware_sim.bench.peers.scripts import peer_io
 from quadmpc.firmware_sim.bench.peers.tinympc import tinympc_part
 from quadmpc.firmware_sim.bench.peers.venvs import PeerUnavailable, ensure_venv, loud, venv_record
 from quadmpc.firmware_sim.loop.runner import pin_to_one_core
 from quadmpc.firmware_sim.paths import cache_dir, results_dir
 
 PARTS = ("linear", "tinympc", "acados", "ipopt")
+VENV_PEERS = ("tinympc", "acados")          # the parts run by another tool in its own venv
+
+
+def peer_status(result: dict, name: str) -> tuple[str, str]:
+    """(status, first line of its error or "") of venv peer `name`: "ran", "unavailable" (not
+    installed), "failed" (installed, did not run through) or "not run"."""
+    info = result["peers"].get(name, {})
+    return info.get("status", "not run"), info.get("error", "").split("\n")[0]
+
+
+def failures(result: dict) -> list[str]:
+    """Why the bench fails: every [ours] check that failed and every venv peer asked for (in
+    result["parts"]) that did not run."""
+    out = [f"[ours] {c['check']}" for c in result["checks"] if c["owner"] == "ours" and not c["ok"]]
+    for name in VENV_PEERS:
+        status, error = peer_status(result, name)
+        if name in result["parts"] and status != "ran":
+            out.append(f"peer {name} {status}" + (f": {error}" if error else ""))
+    return out
 
 
 def main(argv=None) -> int:
@@ -73,7 +92,7 @@ def main(argv=None) -> int:
     result = {"config_hash": cfg.hash, "parts": parts, "peers": {}, "checks": []}
     envs = {}
     # peer venvs first, before pinning: pip and TinyMPC's C++ build may use both cores
-    for name in ("tinympc", "acados"):
+    for name in VENV_PEERS:
         if name not in parts:
             continue
         t0 = time.perf_counter()
@@ -126,30 +145,29 @@ def main(argv=None) -> int:
             for k, s in e.items():
                 print(f"N = {N} {k:<12} median {s['median']:.1f} p99 {s['p99']:.1f} max {s['max']:.1f} us")
     print("\n=== peers ===")
-    for name in ("tinympc", "acados"):
+    for name in VENV_PEERS:
         if name in parts:
-            info = result["peers"].get(name, {})
-            status = info.get("status", "not run")
+            status, error = peer_status(result, name)
             extra = ""
             if name in envs:
                 e = envs[name]
                 extra = ", venv reused" if e["cached"] else f", venv installed in {e['install_s']:.0f} s"
-            print(f"{name:<8} {status.upper()}{extra}" + (f": {info['error'].splitlines()[0]}" if "error" in info else ""))
+            print(f"{name:<8} {status.upper()}{extra}" + (f": {error}" if error else ""))
     print("\n=== checks ([ours]: a failure fails the bench; [peer]: reported, the exit status ignores it) ===")
     for c in result["checks"]:
         print(f"{'ok  ' if c['ok'] else 'FAIL'} [{c['owner']}] {c['check']}")
-    failed = [c for c in result["checks"] if not c["ok"] and c["owner"] == "ours"]
     peer_failed = [c for c in result["checks"] if not c["ok"] and c["owner"] == "peer"]
     if peer_failed:
         loud(f"{len(peer_failed)} PEER CHECK(S) FAILED: a peer disagrees with us (see above)",
              "\n".join(c["check"] for c in peer_failed))
-    result["ok"] = not failed
+    result["failures"] = failures(result)
+    result["ok"] = not result["failures"]
     out = args.out or results_dir() / "bench_peers.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(peer_io.plain(result), indent=1, allow_nan=False) + "\n")
     print(f"\nwrote {out}")
-    if failed:
-        print(f"{len(failed)} check(s) of OUR numbers FAILED")
+    if result["failures"]:
+        loud(f"THE PEER BENCH FAILED ({len(result['failures'])}): exit status 1", "\n".join(result["failures"]))
         return 1
     return 0
 

@@ -2,12 +2,14 @@
 problem it can express and with ours."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from quadmpc.codegen.config import AXES
 from quadmpc.codegen.mpc_qp import prediction_matrices, round_sig
-from quadmpc.firmware_sim.bench.peers import peer_io
 from quadmpc.firmware_sim.bench.peers.checks import ACCURACY, check, err_stats
 from quadmpc.firmware_sim.bench.peers.daqp import DAQP_INF, EXACT_TOL
+from quadmpc.firmware_sim.bench.peers.scripts import peer_io
 from quadmpc.firmware_sim.bench.peers.venvs import run_peer, venv_record
 from quadmpc.firmware_sim.loop.metrics import stats
 from quadmpc.firmware_sim.paths import cache_dir
@@ -88,27 +90,37 @@ def tinympc_inputs(d, py: dict, axis: str) -> dict:
             "x_lo": smin[None, :] - xs, "x_hi": smax[None, :] - xs, "solved_steps": np.flatnonzero(solved)}
 
 
-def tinympc_part(d, lin_ctx: dict, lin_result: dict, env: dict) -> dict:
-    rho = TINY_SETTINGS["rho"]
+def reduced_model(d, a: str) -> tuple:
+    """(A, B, R, tinympc_problem) of axis a: its model as the generated C rounds it."""
+    ax = d.axes[a]
     digits = d.config.round_digits
-    problems, refs = {}, {}
-    for a in TINY_AXES:
-        ax = d.axes[a]
-        A, B = round_sig(ax.sub.A, digits), round_sig(ax.sub.B, digits)
-        R = np.array([[ax.R]])
-        tp = tinympc_problem(A, B, ax.Q, R, rho)
-        inp = tinympc_inputs(d, lin_ctx["python"], a)
-        problems[a] = {"A": A, "B": B, "Q_setup": tp["Q_setup"], "R_setup": tp["R_setup"], "N": ax.N,
+    A, B = round_sig(ax.sub.A, digits), round_sig(ax.sub.B, digits)
+    R = np.array([[ax.R]])
+    return A, B, R, tinympc_problem(A, B, ax.Q, R, TINY_SETTINGS["rho"])
+
+
+def solve_with_tinympc(d, inputs: dict, env: dict, folder: Path) -> tuple[dict, float]:
+    """The "tinympc-result" document of tinympc_peer.py run in env's venv on the reduced problems
+    of inputs (axis -> tinympc_inputs' dict), the exchange files and run log in folder; and the
+    script's wall time (s)."""
+    problems = {}
+    for a, inp in inputs.items():
+        A, B, _, tp = reduced_model(d, a)
+        problems[a] = {"A": A, "B": B, "Q_setup": tp["Q_setup"], "R_setup": tp["R_setup"], "N": d.axes[a].N,
                        "x0": inp["x0"], "u_lo": inp["u_lo"], "u_hi": inp["u_hi"], "x_lo": inp["x_lo"],
                        "x_hi": inp["x_hi"]}
-        refs[a] = (A, B, R, tp, inp)
-    peers = cache_dir("peers")
-    problem_path = peers / "tinympc_problem.json"
-    result_path = peers / "tinympc_result.json"
+    problem_path = folder / "tinympc_problem.json"
+    result_path = folder / "tinympc_result.json"
     result_path.unlink(missing_ok=True)
     peer_io.write(problem_path, "tinympc-problem", {"settings": TINY_SETTINGS, "problems": problems})
-    wall = run_peer(env["python"], "tinympc_peer.py", [problem_path, result_path], log=peers / "tinympc_run.log")
-    res = peer_io.read(result_path, "tinympc-result")
+    wall = run_peer(env["python"], "tinympc_peer.py", [problem_path, result_path], log=folder / "tinympc_run.log")
+    return peer_io.read(result_path, "tinympc-result"), wall
+
+
+def tinympc_part(d, lin_ctx: dict, lin_result: dict, env: dict) -> dict:
+    rho = TINY_SETTINGS["rho"]
+    inputs = {a: tinympc_inputs(d, lin_ctx["python"], a) for a in TINY_AXES}
+    res, wall = solve_with_tinympc(d, inputs, env, cache_dir("peers"))
     out = {"status": "ran", "versions": res["versions"], "settings": TINY_SETTINGS, "peer_wall_s": wall,
            "venv": venv_record(env), "axes": {}, "checks": [],
            "dropped": ["the polytopic terminal set Xf (TinyMPC has box, linear and cone constraints per knot "
@@ -121,7 +133,8 @@ def tinympc_part(d, lin_ctx: dict, lin_result: dict, env: dict) -> dict:
           "not our DARE P")
     print(f"{'axis':<5}{'what':<52}{'median':>9}{'p99':>9}{'max':>9}{'/C float':>10}")
     for a in TINY_AXES:
-        A, B, R, tp, inp = refs[a]
+        A, B, R, tp = reduced_model(d, a)
+        inp = inputs[a]
         ax = d.axes[a]
         r = res["problems"][a]
         u0 = np.array(r["u0"])

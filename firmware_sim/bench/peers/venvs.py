@@ -13,7 +13,7 @@ from pathlib import Path
 
 from quadmpc.firmware_sim.paths import cache_dir
 
-PEER_SCRIPTS = Path(__file__).resolve().parent      # the *_peer.py scripts run in the peer venvs
+PEER_SCRIPTS = Path(__file__).resolve().parent / "scripts"     # what runs in the peer venvs (see its __init__)
 # Peer venvs: created once with the interpreter behind our venv, each pip step pinned exactly;
 # reused while the marker file lists the same steps and Python version.
 VENVS = {
@@ -81,7 +81,9 @@ def ensure_venv(name: str, root: Path | None = None) -> dict:
     cmds = [[base, "-m", "venv", str(folder)]]
     cmds += [[str(py), "-m", "pip", "install", "--disable-pip-version-check", "--no-input", *step]
              for step in VENVS[name]["steps"]]
-    cmds.append([str(py), "-c", VENVS[name]["check"]])
+    # -P: `python -c` would put the working folder first on sys.path, where a module could hide
+    # the peer's package (run from firmware_sim/bench/peers, our tinympc.py would be imported)
+    cmds.append([str(py), "-P", "-c", VENVS[name]["check"]])
     with open(log, "w") as f:
         for cmd in cmds:
             f.write(f"$ {' '.join(cmd)}\n")
