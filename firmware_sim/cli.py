@@ -20,6 +20,8 @@ from quadmpc.codegen.design import design, to_json
 from quadmpc.firmware_sim.controllers import CONTROLLERS, controller_label, make_controller
 from quadmpc.firmware_sim.loop.runner import fly, pin_to_one_core, write_outputs
 from quadmpc.firmware_sim.loop.scenario import DEMO_SCENARIOS, ScenarioError
+from quadmpc.firmware_sim.paths import results_dir
+from quadmpc.firmware_sim.report.tables import bench_tables, campaign_table, read_json, read_runs, sil_table, target_table
 from tqdm import tqdm
 
 
@@ -108,41 +110,22 @@ def cmd_sil(args) -> int:
     run, metrics = fly(args.scenario, make_controller(args.controller, d, args.real), d)
     metrics["controller"] = controller_label(args.controller, args.real)
     write_outputs(run, metrics, Path(args.out))
-    print(format_table([(run.scenario, metrics)]))
+    print(sil_table([(run.scenario, metrics)]))
     print(f"wrote {args.out}/metrics.json and trajectory.csv")
     return 0
 
 
-def _fmt(v, spec=".2f"):
-    return "  -  " if v is None else format(v, spec)
-
-
-def format_table(rows) -> str:
-    head = (f"{'scenario':<15} {'settle x':>8} {'y':>6} {'z':>6} {'yaw':>6}  {'err z mm':>8} "
-            f"{'|roll|':>7} {'|pitch|':>7} {'rotor min':>9} {'max':>6}  {'step us med':>11} "
-            f"{'p99':>6} {'max':>7}  {'fallback':>8}")
-    lines = [head, "-" * len(head)]
-    for name, m in rows:
-        st = m["settling_time_s"]
-        # the C clock when there is one (no Python call overhead), else the wall time around the call
-        solve = m["solve_time_c_us"] or m["solve_time_us"]
-        fallbacks = sum(v for k, v in m["status_counts"].items() if k != "solved")
-        lines.append(
-            f"{name:<15} {_fmt(st['x']):>8} {_fmt(st['y']):>6} {_fmt(st['z']):>6} {_fmt(st['yaw']):>6}  "
-            f"{m['final_error']['z'] * 1e3:>8.2f} {m['max_abs_roll_rad']:>7.4f} "
-            f"{m['max_abs_pitch_rad']:>7.4f} {m['rotor_min']:>9.4f} {m['rotor_max']:>6.4f}  "
-            f"{solve['median']:>11.1f} {solve['p99']:>6.0f} {solve['max']:>7.0f}  {fallbacks:>8d}")
-    return "\n".join(lines)
-
-
 def cmd_demo(args) -> int:
+    out = Path(args.out)
+    if args.table:
+        print(sil_table(read_runs(out, DEMO_SCENARIOS)))
+        return 0
     print(pin_to_one_core())
     cfg = load_config(args.config)
     print(f"design (config hash {cfg.hash}) ...")
     d = design(cfg)
     controller = make_controller(args.controller, d, args.real)
     rows = []
-    out = Path(args.out)
     for name in tqdm(DEMO_SCENARIOS, desc="flying", unit="scenario"):
         run, metrics = fly(name, controller, d)
         metrics["controller"] = controller_label(args.controller, args.real)
@@ -150,7 +133,7 @@ def cmd_demo(args) -> int:
         rows.append((name, metrics))
     print(f"controller: {args.controller}; settling times in s (SPEC §5: within 8 s), angles in rad, "
           "step time in microseconds (C: clock inside C; python: wall time)")
-    print(format_table(rows))
+    print(sil_table(rows))
     print(f"runs written under {out}/")
     return 0
 
@@ -180,8 +163,11 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_campaign_table(args) -> int:
-    from quadmpc.firmware_sim.loop.campaign import read_summaries, summary_table
-    print(summary_table(read_summaries(args.results), args.results))
+    from quadmpc.firmware_sim.loop.campaign import read_summaries
+    summaries = read_summaries(args.results)
+    if args.kind:
+        summaries = {name: s for name, s in summaries.items() if name.endswith("_" + args.kind)}
+    print(campaign_table(summaries, args.results))
     return 0
 
 
@@ -208,9 +194,12 @@ def cmd_report(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    parts = args.parts.split(",")
+    if args.table:
+        print(bench_tables(results_dir(), parts))
+        return 0
     from quadmpc.firmware_sim.bench import certify, linear, nmpc, qp
     from quadmpc.firmware_sim.bench.peers import run as peers
-    parts = args.parts.split(",")
     if "certify" in parts:
         certify.run()
     if "linear" in parts:
@@ -233,6 +222,9 @@ def cmd_target(args) -> int:
         print(f"quadmpc target: --parts {args.parts!r}: unknown {', '.join(unknown)}; allowed: "
               f"{', '.join(MEASUREMENTS)}", file=sys.stderr)
         return 2
+    if args.table:
+        print(target_table(read_json(results_dir() / "target.json") or {}, parts))
+        return 0
     results = measure(parts=parts)
     print_report({p: results[p] for p in parts})     # results/target.json keeps the other parts' last runs
     return 0
@@ -268,6 +260,7 @@ def cmd_fuzz(args) -> int:
 
 
 def main(argv=None) -> int:
+    from quadmpc.firmware_sim.loop.campaign import CAMPAIGN_KINDS
     parser = argparse.ArgumentParser(prog="quadmpc", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     config_help = "a config file, or a built-in config's name (default, flight, flight_osqp)"
@@ -298,6 +291,7 @@ def main(argv=None) -> int:
     p.add_argument("--controller", default="c", choices=CONTROLLERS)
     p.add_argument("--real", default="float", choices=("float", "double"))
     p.add_argument("--out", default="results/demo")
+    p.add_argument("--table", action="store_true", help="print the table of the runs in --out, flying nothing")
     p = verb("campaign", cmd_campaign, "a Monte-Carlo campaign: runs.jsonl, summary.json, histograms",
              config=False)
     p.add_argument("campaign", help="a campaign file, or a built-in campaign's name (t1_nominal_c, ...)")
@@ -311,6 +305,8 @@ def main(argv=None) -> int:
     p = verb("campaign-table", cmd_campaign_table, "the built-in campaigns' results as a Markdown table",
              config=False)
     p.add_argument("--results", default="results/campaigns", metavar="DIR")
+    p.add_argument("--kind", choices=CAMPAIGN_KINDS, help="only the campaigns of this controller kind (c: the flight "
+                                                          "profile, c10hz: at 10 Hz, nmpc)")
     p = verb("plot", cmd_plot, "figures of SIL run directories; --design OUT: the terminal sets")
     p.add_argument("runs", nargs="*", help="run directories (trajectory.csv + metrics.json)")
     p.add_argument("--design", metavar="OUT")
@@ -322,10 +318,14 @@ def main(argv=None) -> int:
                    help="comma-separated subset of linear,nmpc,qp,peers,certify (certify: not by default)")
     p.add_argument("--samples", type=int, metavar="N",
                    help="qp: feasible parameters sampled per axis (default 1e5, as issue 12 asks)")
+    p.add_argument("--table", action="store_true", help="print the parts' Markdown tables from results/bench_*.json, "
+                                                        "measuring nothing")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "
                                    "(results/target.json)", config=False)
     p.add_argument("--parts", default="", help="comma-separated subset of linear,nmpc,linear_active_set,"
                                                "linear_active_set_10hz (default: all)")
+    p.add_argument("--table", action="store_true", help="print the parts' Markdown table from results/target.json, "
+                                                        "measuring nothing")
     p = verb("fuzz", cmd_fuzz, "libFuzzer on the generated C (clang from Debian, needs root to install)",
              config=False)
     p.add_argument("--seconds", type=float, default=300, help="fuzzing time of all targets together")

@@ -1,9 +1,10 @@
 """The `quadmpc` command: the contract later stages build on (files, keys, clear errors)."""
 import json
+import re
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from conftest import ROOT, SCENARIOS
 from quadmpc.firmware_sim.cli import main
 from quadmpc.firmware_sim.loop.runner import CSV_HEADER
 
@@ -129,6 +130,17 @@ def test_demo_prints_and_writes_the_runs_the_tests_fly(tmp_path, capsys, fly):
         _, ref = fly("c-float", name)
         assert m["settling_time_s"] == ref["settling_time_s"] and m["final_error"] == pytest.approx(ref["final_error"])
         assert m["controller"] == "c-float" and m["steps"] == ref["steps"]
-        row = next(line for line in table.splitlines() if line.startswith(name + " "))
-        settle = [f"{v:.2f}" if v is not None else "-" for v in ref["settling_time_s"].values()]
-        assert row.split()[1:5] == settle, (row, settle)
+        row = next(line for line in table.splitlines() if line.startswith(f"| {name} |"))
+        settle = " / ".join(f"{v:.1f}" if v is not None else "–" for v in ref["settling_time_s"].values())
+        assert row.split(" | ")[1] == settle, (row, settle)
+    assert main(["demo", "--out", str(tmp_path), "--table"]) == 0
+    assert capsys.readouterr().out.splitlines() == [line for line in table.splitlines() if line.startswith("|")]
+
+
+def test_the_readme_lists_every_command(capsys):
+    """The README's commands table has a row for every verb of `quadmpc`."""
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    verbs = set(re.search(r"\{([a-z,-]+)\}", capsys.readouterr().out).group(1).split(","))
+    table = (ROOT / "README.md").read_text().split("| command | what |")[1].split("\n\n")[0]
+    assert {v for v in verbs if f"| `quadmpc {v}" not in table} == set()

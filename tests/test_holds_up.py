@@ -4,7 +4,7 @@ holds up at the nominal level and does not diverge at the stress levels.
 
 The full counts (1000 runs each) are `make campaign`; these fly the first runs of the same built-in
 campaign files, so each run here is the run of that index there. The measured rate over the full
-campaigns is about 99 % (README, "Does it hold up?"): the first runs flown here all hold up; the
+campaigns is about 99 % (docs/campaigns.md): the first runs flown here all hold up; the
 OSQP default, which leaves QPs unsolved under the nominal noise, does not.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ NOMINAL = {"t1_nominal_c": 20, "p1_nominal_c": 8, "t1_nominal_c10hz": 20, "p1_no
 # t1_rate_noise_c flies 20: the first 20 hold up only with the rate estimate starting at rest at
 # power-up (runs 14 and 21 then had an axis unsolved from step 0) and the rate-noise adaptation
 # (without it 18 of 1000 did). t1_noise10x_c flies 40: 1 % of its 1000 runs still end 1.0-1.4 m off
-# (README, "Does it hold up?"), the first at run 41; with [degraded] off (the nominal angle bound at
+# (docs/campaigns.md), the first at run 41; with [degraded] off (the nominal angle bound at
 # every noise level) run 30 did too. At 10 Hz every run of t1_noise10x_c10hz ends within 1 m.
 STRESS = {"t1_delay_c": 5, "t1_gust_c": 5, "t1_rotor80_c": 5, "t1_glitch5_c": 5, "t1_glitch20_c": 5,
           "t1_glitch60_c": 5, "t1_rate_noise_c": 20, "t1_noise10x_c": 40}

@@ -86,7 +86,7 @@ RMS_BOUND = 0.012
 @pytest.mark.parametrize("kind", ["rti-float", "rti-double"])
 @pytest.mark.parametrize("name", ["n1_x", "n1_diag", "n1_path"])
 def test_rti_closed_loop_stays_close_to_ipopt(flights, kind, name):
-    """README: the rti closed loop stays within RMS_BOUND (measured 2.6-9.2 mm) of IPOPT's on
+    """docs/nmpc.md: the rti closed loop stays within RMS_BOUND (measured 2.6-9.2 mm) of IPOPT's on
     every N1 scenario, and every rti step solves."""
     ref, _ = flights("ipopt", name)
     run, m = flights(kind, name)

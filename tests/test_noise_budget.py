@@ -70,7 +70,7 @@ def test_noise_level_is_the_design_below_the_multiple():
 
 
 def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
-    """The README's numbers ("Why the bound, measured"), to their printed digits: the flight
+    """The numbers of docs/campaigns.md ("The loop's own spread"), to their printed digits: the flight
     profile's y loop spreads the true roll by 0.0037 rad at the nominal noise and, on noise level
     3's gain, by 0.0323 rad at ten times it, against the QP's angle bound of 0.0324; the angle
     sensor alone accounts for 0.021 rad of it, and the velocity and position estimates are off by
@@ -93,7 +93,7 @@ def test_ten_times_the_noise_moves_the_tilt_to_its_bound():
 
 
 def test_the_position_wander_is_the_attitude_sensors():
-    """The README's numbers ("Stress that does not (yet)"): at ten times the noise, the flight
+    """The numbers of docs/campaigns.md ("Where the wander comes from"): at ten times the noise, the flight
     profile's px variance is 35 % the rate gyro's noise, 46 % the angle's, 16 % the velocity's and
     2 % the position's. Every axis' shares, at 1x and at 10x, sum to 1 (the loop is linear and the
     sensors independent; a sensor's budget at another gain than the whole noise holds would not)."""
@@ -109,7 +109,7 @@ def test_the_position_wander_is_the_attitude_sensors():
 
 
 def test_at_10_hz_the_loop_spreads_less():
-    """The README's numbers ("At 10 Hz"): configs/flight_10hz.toml at ten times the noise spreads px
+    """The numbers of docs/campaigns.md ("Why the sample rate"): configs/flight_10hz.toml at ten times the noise spreads px
     by sigma 0.210 m (0.274 at 5 Hz: twice the samples a second) and the pitch by 0.0249 rad, against
     the QP's angle bound of 0.0330 (the 10 Hz filter's tighter posterior takes less margin)."""
     cfg = load_config("flight_10hz")

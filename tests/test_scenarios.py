@@ -74,7 +74,7 @@ def test_path_reaches_every_corner(fly, default_design, controller):
     assert np.linalg.norm(xy[-1] - MPC_PATH_CORNERS[-1]) < 0.25
     assert constraints_hold(default_design, run, m)
     assert 4 * m["steps"] - m["status_counts"]["solved"] <= UNSOLVED
-    # README: on P1 the z and yaw QPs always solve in one iteration (the shifted warm start is optimal)
+    # docs/linear_mpc.md: on P1 the z and yaw QPs always solve in one iteration (the shifted warm start is optimal)
     assert (run.iterations[:, 2:] == 1).all()
 
 
@@ -86,7 +86,7 @@ def test_offset_free_z_on_a_step(fly, default_design, controller):
     _, off = fly(controller, "d1_t1_z_noest")
     assert on["final_error"]["z"] < 1e-3
     assert on["settling_time_s"]["z"] is not None and on["settling_time_s"]["z"] <= 8.0
-    assert off["final_error"]["z"] > 1e-2 and off["settling_time_s"]["z"] is None     # README: never
+    assert off["final_error"]["z"] > 1e-2 and off["settling_time_s"]["z"] is None     # docs/linear_mpc.md: never
     run, all_on = fly(controller, "d1_t1_all")
     assert all_on["final_error"]["z"] < 1e-3 and constraints_hold(default_design, run, all_on)
 

@@ -174,7 +174,7 @@ def test_image_fits_the_memory_map(image):
 
 @pytest.mark.parametrize("formulation, limit_kb", [("hard", 24), ("soft", 28)])
 def test_an_integrators_build_keeps_ram_small(toolchain, formulation, limit_kb, tmp_path):
-    """A generated folder built as the README tells an integrator (its own Makefile, the cross
+    """A generated folder built as docs/target.md tells an integrator (its own Makefile, the cross
     compiler, no linker script of ours): the objects' .data + .bss stay small, since every
     read-only array is const (OSQP's workspace matrices, KKT factor, rho and scaling included: 89 kB
     of RAM while they were not). Bounds from the measurement: the hard formulation's QPs hold
@@ -231,7 +231,7 @@ def test_nmpc_too_long_a_horizon_is_a_ram_overflow(toolchain, default_design):
 def test_pil_matches_the_host_float_build(lockstep_runs, name):
     """Same states in, the target gives the host float build's (gcc -O2 -ffp-contract=off) rotor
     commands bit for bit, the same statuses and iterations and disturbance estimate at every step
-    (README: identical; the linear step calls no libm function whose bits could differ)."""
+    (docs/target.md: identical; the linear step calls no libm function whose bits could differ)."""
     run = lockstep_runs[0][name]
     assert len(run["u_pil"]) == 200
     assert np.abs(run["u_pil"] - run["u_host"]).max() == 0.0
@@ -268,7 +268,7 @@ def test_instruction_counts_agree_with_systick(toolchain, gen_dir, default_desig
         run = measure.lockstep(target, CController(gen_dir), default_design, "p1_path")
     total, axes = run["instructions"], run["axis_instructions"].sum(axis=1)
     assert (0 < axes).all() and (axes < total).all() and (total < axes + 2000).all()
-    # README: the two agree to within 3e-5 of the count, step by step
+    # docs/target.md: the two agree to within 3e-5 of the count, step by step
     ticks = run["systick"] * 1e9 / default_design.config.target.cpu_hz
     assert (np.abs(ticks - total) <= 3e-5 * total).all(), np.abs(ticks / total - 1).max()
     assert target.returncode == 0

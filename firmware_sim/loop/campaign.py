@@ -82,9 +82,10 @@ from tqdm import tqdm
 # The campaigns of SPEC §7 (campaigns/*.toml), in the order the tables show them: the nominal level
 # on T1 and P1, then each stress level on T1, each for the linear C (c: the flight profile; c10hz: the
 # same at 10 Hz, configs/flight_10hz.toml) and the NMPC.
+CAMPAIGN_KINDS = ("c", "c10hz", "nmpc")
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",
-    "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in ("c", "c10hz", "nmpc"))
+    "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in CAMPAIGN_KINDS)
 CAMPAIGN_CONTROLLERS = tuple(k for k in CONTROLLERS if k != "pil")
 REALS = ("float", "double")
 _TOP_KEYS = ("name", "scenario", "controller", "real", "config", "duration_s", "runs", "seed",
@@ -482,25 +483,3 @@ def read_summaries(folder: str | Path) -> dict:
     folder = Path(folder)
     return {name: json.loads((folder / name / "summary.json").read_text())
             if (folder / name / "summary.json").exists() else None for name in SPEC_CAMPAIGNS}
-
-
-def _triple(p: dict, spec: str) -> str:
-    return " / ".join("–" if p[k] is None else format(p[k], spec) for k in ("p50", "p99", "max"))
-
-
-def summary_table(summaries: dict, folder: str | Path) -> str:
-    """The campaigns' results as a Markdown table; a missing one with the command that makes it."""
-    lines = ["| campaign | controller | runs | held up | tilt p50 / p99 / max (rad) | final error p50 / p99 / "
-             "max (m) | unsolved | steps with a fallback | failed by (tilt, final error, unsolved, rotor, NaN) |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for name, s in summaries.items():
-        if s is None:
-            lines.append(f"| {name} | not run: `quadmpc campaign {name} --out {Path(folder) / name}` |"
-                         " | | | | | | |")
-            continue
-        f = s["failed_by"]
-        lines.append(f"| {name} | {s['controller']} | {s['runs']} | {100 * s['success_rate']:.1f} % | "
-                     f"{_triple(s['tilt_rad'], '.3f')} | {_triple(s['final_error_m'], '.3f')} | "
-                     f"{100 * s['unsolved_fraction']:.2f} % | {100 * s['fallback_fraction']:.1f} % | "
-                     f"{f['tilt']}, {f['final_error']}, {f['unsolved']}, {f['rotor']}, {f['finite']} |")
-    return "\n".join(lines)
