@@ -1,5 +1,5 @@
-"""The Markdown tables of the README and docs/, each printed from the results the command that
-measured them wrote (nothing is measured again), so refreshing a table is running one command:
+"""The Markdown tables of the README and docs/, each printed from the results file its measurement
+wrote (nothing is measured again), so refreshing a table is running one command:
 
     quadmpc demo --table              SIL: results/demo/<scenario>/metrics.json (quadmpc demo prints it too)
     quadmpc campaign-table [--kind K] campaigns: results/campaigns/<name>/summary.json
