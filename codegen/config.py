@@ -26,6 +26,10 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range; the message names the key."""
 
 
+# The plants the loop can fly (config [plant] model): SPEC §1's seed model, the rigid body, MuJoCo.
+PLANT_MODELS = ("seed", "rigid", "mujoco")
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     mass: float          # kg
@@ -36,6 +40,13 @@ class PlantConfig:
     arm: float           # m
     u_min: float         # rotor command limits
     u_max: float
+    # The flown plant only (the design's model is SPEC §1's; see firmware_sim/loop/plant.py):
+    model: str                   # PLANT_MODELS
+    motor_time_constant_s: float # first-order rotor lag, s; 0: none
+    drag_linear: tuple           # (x, y, z) in the body frame, N per m/s
+    drag_quadratic: tuple        # (x, y, z) in the body frame, N per (m/s)^2
+    mjcf: str                    # mujoco: the user's MJCF file; "": generated from this config
+    mjcf_actuators: tuple        # mujoco: the names of rotor 1..4's actuators
 
 
 @dataclass(frozen=True)
@@ -317,6 +328,26 @@ def _active_set(tree: dict) -> ActiveSetConfig:
     return ActiveSetConfig(max_iter, tolerances)
 
 
+def _flown_plant(p: dict) -> dict:
+    """The [plant] keys of the flown plant only (PlantConfig's model .. mjcf_actuators), checked."""
+    if p["model"] not in PLANT_MODELS:
+        raise ConfigError(f"'plant.model' = {p['model']!r}; allowed: {', '.join(map(repr, PLANT_MODELS))}")
+    drag = {}
+    for key in ("drag_linear", "drag_quadratic"):
+        drag[key] = _vector(p, key, "plant", 3)
+        if not all(0.0 <= c < math.inf for c in drag[key]):
+            raise ConfigError(f"'plant.{key}' = {list(drag[key])!r}: each entry must be finite and >= 0")
+    mjcf = p["mjcf"]
+    if not isinstance(mjcf, str) or (mjcf and not Path(mjcf).is_file()):
+        raise ConfigError(f"'plant.mjcf' = {mjcf!r} must be \"\" (generated from [plant]) or an MJCF file")
+    names = p["mjcf_actuators"]
+    if (not isinstance(names, list) or len(names) != 4 or not all(isinstance(n, str) and n for n in names)
+            or len(set(names)) != 4):
+        raise ConfigError(f"'plant.mjcf_actuators' must be 4 distinct actuator names (rotors 1..4), got {names!r}")
+    return dict(model=p["model"], motor_time_constant_s=_number(p, "motor_time_constant_s", "plant", lo=0.0, hi=1.0),
+                **drag, mjcf=mjcf, mjcf_actuators=tuple(names))
+
+
 def _build(tree: dict) -> Config:
     p = tree["plant"]
     plant = PlantConfig(
@@ -328,6 +359,7 @@ def _build(tree: dict) -> Config:
         arm=_number(p, "arm", "plant", lo=0.0, lo_open=True),
         u_min=_number(p, "u_min", "plant"),
         u_max=_number(p, "u_max", "plant"),
+        **_flown_plant(p),
     )
     if min(plant.inertia) <= 0:
         raise ConfigError("'plant.inertia' entries must be > 0")
@@ -474,6 +506,10 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
                 user = tomllib.load(f)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+        mjcf = user.get("plant", {}).get("mjcf") if isinstance(user.get("plant"), dict) else None
+        if isinstance(mjcf, str) and mjcf:
+            # a user's MJCF sits beside the config that names it
+            user["plant"]["mjcf"] = str((path.parent / mjcf).resolve())
         tree = _merge(tree, user, "")
     if overrides:
         tree = _merge(tree, overrides, "")

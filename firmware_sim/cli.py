@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from quadmpc.codegen.config import ConfigError, dump_toml, load_config
+from quadmpc.codegen.config import PLANT_MODELS, ConfigError, dump_toml, load_config
 from quadmpc.codegen.design import design, to_json
 from quadmpc.firmware_sim.controllers import CONTROLLERS, controller_label, make_controller
 from quadmpc.firmware_sim.loop.runner import fly, pin_to_one_core, write_outputs
@@ -107,9 +107,10 @@ def cmd_generate(args) -> int:
 def cmd_sil(args) -> int:
     print(pin_to_one_core())
     d = design(load_config(args.config))
-    run, metrics = fly(args.scenario, make_controller(args.controller, d, args.real), d)
+    run, metrics = fly(args.scenario, make_controller(args.controller, d, args.real), d, args.plant)
     metrics["controller"] = controller_label(args.controller, args.real)
     write_outputs(run, metrics, Path(args.out))
+    print(f"plant: {run.plant}")
     print(sil_table([(run.scenario, metrics)]))
     print(f"wrote {args.out}/metrics.json and trajectory.csv")
     return 0
@@ -286,6 +287,9 @@ def main(argv=None) -> int:
     p.add_argument("scenario", help="a scenario file, or a built-in scenario's name (t1_all, p1_path, ...)")
     p.add_argument("--controller", default="python", choices=CONTROLLERS)
     p.add_argument("--real", default="float", choices=("float", "double"))
+    p.add_argument("--plant", choices=PLANT_MODELS,
+                   help="the plant to fly (default: the config's [plant] model): seed (SPEC §1's model), rigid "
+                        "(the rigid body), mujoco (MuJoCo, [plant] mjcf)")
     p.add_argument("--out", default="results/sil")
     p = verb("demo", cmd_demo, "design, generate, build, fly the reference scenarios, print the table")
     p.add_argument("--controller", default="c", choices=CONTROLLERS)

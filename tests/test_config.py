@@ -13,6 +13,10 @@ def test_defaults_are_the_spec_numbers():
     assert (c.axes["z"].input_lo, c.axes["z"].input_hi) == (-0.2, 0.3)
     assert c.axes["x"].state_max[1] == 0.035
     assert c.observer.poles == (0.4, 0.5, 0.6)
+    # the flown plant: the seed model for now (issue 25), no lag, no drag, the generated MJCF
+    assert (c.plant.model, c.plant.motor_time_constant_s, c.plant.mjcf) == ("seed", 0.0, "")
+    assert c.plant.drag_linear == c.plant.drag_quadratic == (0.0, 0.0, 0.0)
+    assert c.plant.mjcf_actuators == ("rotor1", "rotor2", "rotor3", "rotor4")
 
 
 def test_override_file(tmp_path):
@@ -37,6 +41,12 @@ def test_override_file(tmp_path):
     ({"observer": {"poles": [0.4, 0.5, 1.2]}}, ["observer.poles", "unit circle"]),
     ({"axes": {"x": {"max_iter": 2.5}}}, ["axes.x.max_iter", "integer"]),
     ({"axes": {"w": {}}}, ["axes.w", "allowed"]),
+    ({"plant": {"model": "mujuco"}}, ["plant.model", "'seed', 'rigid', 'mujoco'"]),
+    ({"plant": {"motor_time_constant_s": -0.01}}, ["plant.motor_time_constant_s", "[0.0, 1.0]"]),
+    ({"plant": {"drag_linear": [0.1, -0.1, 0.0]}}, ["plant.drag_linear", ">= 0"]),
+    ({"plant": {"drag_quadratic": [0.1, 0.0]}}, ["plant.drag_quadratic", "3 numbers"]),
+    ({"plant": {"mjcf": "no_such_quad.xml"}}, ["plant.mjcf", "MJCF file"]),
+    ({"plant": {"mjcf_actuators": ["a", "b", "a", "c"]}}, ["plant.mjcf_actuators", "4 distinct"]),
 ])
 def test_bad_values_name_the_key(over, words):
     with pytest.raises(ConfigError) as err:

@@ -6,6 +6,7 @@ of plant mismatch, rotor bias, initial state and sensor noise; which runs hold u
     controller = "c"               # python | c | nmpc | nmpc-sqp | nmpc-ipopt (not pil)
     real = "float"                 # optional, as `quadmpc sil --real`
     config = "default"             # optional, as --config (a built-in name, or a path relative to this file)
+    plant = "mujoco"               # optional, as `quadmpc sil --plant` (default: the config's [plant] model)
     duration_s = 20.0              # optional: overrides the scenario's
     runs = 1000
     seed = 7
@@ -57,7 +58,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from quadmpc.codegen.config import Config, load_config
+from quadmpc.codegen.config import PLANT_MODELS, Config, load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.model import IDX, STATE_NAMES
 from quadmpc.codegen.resources import CAMPAIGNS, CONFIGS, SCENARIOS, builtin, builtin_names, resolve
@@ -88,7 +89,7 @@ SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in CAMPAIGN_KINDS)
 CAMPAIGN_CONTROLLERS = tuple(k for k in CONTROLLERS if k != "pil")
 REALS = ("float", "double")
-_TOP_KEYS = ("name", "scenario", "controller", "real", "config", "duration_s", "runs", "seed",
+_TOP_KEYS = ("name", "scenario", "controller", "real", "config", "plant", "duration_s", "runs", "seed",
              "dispersion", "noise", "success")
 WORST_RUNS = 10     # how many of the worst runs summary.json lists
 
@@ -131,6 +132,7 @@ class Campaign:
     seed: int
     dispersion: Dispersion
     noise: Noise | None         # each run's noise (seed replaced per run); None: none
+    plant: str                  # the plant flown: PLANT_MODELS (the file's `plant`, else the config's)
     success: Success
 
     @property
@@ -227,11 +229,14 @@ def _campaign(tree: dict, folder: Path) -> Campaign:
     if "duration_s" in tree:
         scenario = replace(scenario, duration_s=positive(tree["duration_s"], "duration_s"))
     config = load_config(_relative(tree["config"], "config", folder, CONFIGS) if "config" in tree else None)
+    plant = tree.get("plant", config.plant.model)
+    if plant not in PLANT_MODELS:
+        raise CampaignError(f"'plant' = {plant!r}; allowed: {', '.join(PLANT_MODELS)}")
     noise = parse_noise(subtable(tree, "noise"), seed=False) if "noise" in tree else scenario.noise
     return Campaign(name=name, scenario=scenario, controller=tree["controller"], real=real, config=config,
                     runs=integer(tree["runs"], "runs", 1), seed=integer(tree["seed"], "seed", 0),
                     dispersion=_dispersion(subtable(tree, "dispersion")), noise=noise,
-                    success=_success(subtable(tree, "success")))
+                    success=_success(subtable(tree, "success")), plant=plant)
 
 
 def first_runs(c: Campaign, n: int) -> Campaign:
@@ -340,7 +345,7 @@ def fly_run(c: Campaign, index: int):
     with _FLYING:
         d, controller = _fleet(c)
         scenario, params = draw_run(c, index)
-        run, metrics = fly(scenario, controller, d)
+        run, metrics = fly(scenario, controller, d, c.plant)
     metrics["controller"] = c.label
     metrics = jsonable(metrics)
     why = judge(metrics, c.success, d.config.plant.u_min, d.config.plant.u_max)
@@ -453,6 +458,7 @@ def summarize(c: Campaign, records: list[dict]) -> dict:
         "scenario": c.scenario.name,
         "duration_s": c.scenario.duration_s,
         "controller": c.label,
+        "plant": c.plant,
         "config": c.config.hash,
         "seed": c.seed,
         "success_rule": jsonable(asdict(c.success)),      # an infinite bound (none) is null

@@ -75,7 +75,7 @@ def compute_metrics(run: Run) -> dict:
     """Metrics of a runner.Run as a JSON-ready dict (floats, ints, None, nested dicts).
 
     Angles in rad, times in s, solve times in microseconds; rotor_min/max are over the commands
-    as the controller output them (before bias and clipping).
+    as the controller output them (before bias and clipping); plant: the plant model flown.
     """
     settling, final = {}, {}
     for axis in AXES:
@@ -89,6 +89,7 @@ def compute_metrics(run: Run) -> dict:
     finite = all(np.all(np.isfinite(a)) for a in (run.x, run.x_meas, run.u, run.d_hat))
     return {
         "scenario": run.scenario,
+        "plant": run.plant,
         "steps": int(len(run.t)),
         "settling_time_s": settling,
         "final_error": final,

@@ -1,12 +1,14 @@
 """Closed loop: one scenario, one controller (the protocol of quadmpc.firmware_sim.protocol), the
-nonlinear plant; results as arrays and files.
+nonlinear plant ([plant] model, or the model a run asks for: seed, rigid or mujoco, see
+quadmpc.firmware_sim.loop.plant); results as arrays and files.
 
 At each control sample t_k = k Ts (k = 0..K-1, K = round(duration_s / Ts)) the runner records the
 true state, hands the controller the measured state (the true state plus the scenario's noise and
 glitches, quadmpc.firmware_sim.loop.sensors) and the reference, times controller.step with
 perf_counter_ns, and lets the plant (with the scenario's mismatch, gusts and rotor faults) apply,
 for one Ts, the command computed delay_steps samples earlier (the design's hover input before the
-first one arrives), plus the rotor bias, clipped.
+first one arrives), plus the rotor bias, clipped. Whichever plant flies, the recorded state is the
+12-state (a lagged plant's rotor states stay inside the plant).
 """
 from __future__ import annotations
 
@@ -14,14 +16,14 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from quadmpc.codegen.config import PlantConfig
 from quadmpc.codegen.model import STATE_NAMES, hover_input
 from quadmpc.firmware_sim.loop.metrics import compute_metrics
-from quadmpc.firmware_sim.loop.plant import Plant
+from quadmpc.firmware_sim.loop.plant import make_plant
 from quadmpc.firmware_sim.loop.scenario import Scenario, load_scenario
 from quadmpc.firmware_sim.loop.sensors import measurement_error
 from quadmpc.firmware_sim.protocol import Controller
@@ -46,15 +48,19 @@ class Run:
     x_meas: np.ndarray              # (K, 12) the measured state the controller was given at t_k
     glitches_rejected: np.ndarray   # (K,) int, as the controller reported
     v: np.ndarray | None = None     # (K, 4) linear MPC: axis inputs before the merge; None if not reported
+    plant: str | None = None        # the plant model flown ([plant] model: seed, rigid, mujoco); None: not said
 
 
 def run_scenario(scenario: Scenario, controller: Controller, plant_config: PlantConfig,
-                 Ts: float) -> Run:
+                 Ts: float, plant_model: str | None = None) -> Run:
     """Fly `scenario` with `controller` on the nonlinear plant (the design's parameters
-    `plant_config`, with the scenario's mismatch) sampled at Ts (s)."""
+    `plant_config`, with the scenario's mismatch) sampled at Ts (s); plant_model: the plant to fly
+    instead of plant_config.model (None: that one)."""
     K = round(scenario.duration_s / Ts)
-    plant = Plant(plant_config, Ts, rotor_bias=scenario.rotor_bias, mismatch=scenario.mismatch,
-                  gusts=scenario.gusts, rotor_faults=scenario.rotor_faults)
+    if plant_model is not None:
+        plant_config = replace(plant_config, model=plant_model)
+    plant = make_plant(plant_config, Ts, rotor_bias=scenario.rotor_bias, mismatch=scenario.mismatch,
+                       gusts=scenario.gusts, rotor_faults=scenario.rotor_faults)
     delay = scenario.mismatch.delay_steps
     hover = np.full(4, hover_input(plant_config))
     t = np.arange(K) * Ts
@@ -74,10 +80,10 @@ def run_scenario(scenario: Scenario, controller: Controller, plant_config: Plant
     controller.reset()
     controller.set_estimator(scenario.estimator_enabled)
     x_meas = np.empty((K, 12))
-    x = scenario.x0_vector()
+    state = plant.initial_state(scenario.x0_vector())
     for k in range(K):
-        xs[k] = x
-        x_meas[k] = x if perfect else x + meas_error[k]
+        xs[k] = state[:12]
+        x_meas[k] = xs[k] if perfect else xs[k] + meas_error[k]
         refs[k] = scenario.reference(t[k])
         start = time.perf_counter_ns()
         result = controller.step(x_meas[k].copy(), refs[k].copy())
@@ -91,9 +97,9 @@ def run_scenario(scenario: Scenario, controller: Controller, plant_config: Plant
             c_us[k] = result.solve_time_c_us
         if result.v is not None:
             v[k] = result.v
-        x = plant.step(x, us[k - delay] if k >= delay else hover, t[k])
+        state = plant.step(state, us[k - delay] if k >= delay else hover, t[k])
     return Run(scenario.name, t, xs, refs, us, status, iterations, d_hat, wall_us, c_us, x_meas, rejected,
-               None if np.isnan(v).all() else v)
+               None if np.isnan(v).all() else v, plant_config.model)
 
 
 def pin_to_one_core() -> str:
@@ -104,11 +110,12 @@ def pin_to_one_core() -> str:
     return f"timed on cpu {cpu} (process pinned)"
 
 
-def fly(scenario, controller, design) -> tuple[Run, dict]:
+def fly(scenario, controller, design, plant_model: str | None = None) -> tuple[Run, dict]:
     """(run, metrics) of a scenario (a Scenario, a path or a built-in name) flown by `controller`
-    with the plant and sample time of `design`."""
+    with the plant and sample time of `design` (plant_model: the plant to fly instead of the
+    config's [plant] model; None: that one)."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    run = run_scenario(sc, controller, design.config.plant, design.config.Ts)
+    run = run_scenario(sc, controller, design.config.plant, design.config.Ts, plant_model)
     return run, compute_metrics(run)
 
 
