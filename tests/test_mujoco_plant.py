@@ -104,7 +104,8 @@ def test_open_loop_rollouts_agree_with_the_rigid_body():
 def test_disturbances_act_alike():
     # Mismatch of mass, inertia and rotor gains, a rotor bias (clipped), a gust, a rotor fault:
     # evaluated at each integration step's midpoint by both, switching on control samples.
-    kwargs = dict(rotor_bias=-0.02, mismatch=Mismatch(mass=1.1, inertia=(1.1, 0.9, 1.05), rotor_gain=(1.03, 1.0, 0.97, 1.0)),
+    kwargs = dict(rotor_bias=-0.02,
+                  mismatch=Mismatch(mass=1.1, inertia=(1.1, 0.9, 1.05), rotor_gain=(1.03, 1.0, 0.97, 1.0)),
                   gusts=(Gust(t_s=1.0, duration_s=1.0, force=(3.0, -2.0, 1.0)),),
                   rotor_faults=(RotorFault(t_s=3.0, rotor=2, efficiency=0.8),))
     commands = perturbations(seed=4)

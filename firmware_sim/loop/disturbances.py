@@ -1,8 +1,9 @@
 """What makes the flown plant differ from the design model: parameter mismatch, input delay, gusts
 and rotor faults (the scenario's [mismatch], [[gust]] and [[rotor_fault]] tables).
 
-The plant (quadmpc.firmware_sim.loop.plant) evaluates gusts and rotor faults once per RK4 substep,
-at the substep's midpoint, so an event that starts on a control sample acts from that sample on.
+The Python plants (quadmpc.firmware_sim.loop.plant) evaluate gusts and rotor faults once per RK4
+substep, at the substep's midpoint, the MuJoCo plant once per step of its own, at its midpoint, so
+an event that starts on a control sample acts from that sample on in every plant.
 """
 from __future__ import annotations
 

@@ -61,7 +61,8 @@ def mjcf_for(p: PlantConfig) -> str:
     tau = p.motor_time_constant_s
     lag = f' dyntype="filter" dynprm="{num(tau)}"' if tau > 0 else ""
     sites = "\n".join(f'      <site name="rotor{i + 1}" pos="{num(x, y, 0)}"/>' for i, (x, y) in enumerate(pos))
-    actuators = "\n".join(f'    <general name="{name}" site="rotor{i + 1}" gear="{num(0, 0, p.k_F, 0, 0, s * p.k_M)}"{lag}/>'
+    actuators = "\n".join(f'    <general name="{name}" site="rotor{i + 1}" '
+                          f'gear="{num(0, 0, p.k_F, 0, 0, s * p.k_M)}"{lag}/>'
                           for i, (name, s) in enumerate(zip(p.mjcf_actuators, spin)))
     return f"""<mujoco model="quadmpc">
   <option timestep="{num(TIMESTEP)}" gravity="{num(0, 0, -p.gravity)}" integrator="RK4">
@@ -138,8 +139,8 @@ class MujocoPlant:
             i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
             if i < 0:
                 have = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, k) for k in range(m.nu)]
-                raise ConfigError(f"'plant.mjcf_actuators': no actuator {name!r} in {config.mjcf or 'the generated MJCF'}"
-                                  f" (it has {have})")
+                raise ConfigError(f"'plant.mjcf_actuators': no actuator {name!r} in "
+                                  f"{config.mjcf or 'the generated MJCF'} (it has {have})")
             self._rotors.append(i)
         m.body_mass[self._body] *= mismatch.mass
         m.body_inertia[self._body] *= np.asarray(mismatch.inertia)
