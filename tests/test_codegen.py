@@ -1,4 +1,5 @@
 """generated/: deterministic, pinned by the committed manifest, atomic, self-contained, boring C."""
+import hashlib
 import json
 import os
 import re
@@ -22,10 +23,12 @@ STANDARD_HEADERS = {"stddef.h", "stdint.h", "math.h"}
 
 def generate_in_subprocess(out: Path, real: str, seed: int, **env) -> dict:
     """`quadmpc generate` in a fresh interpreter with PYTHONHASHSEED=seed (and `env`): set or dict
-    order that depended on string hashing would change the bytes between processes."""
+    order that depended on string hashing would change the bytes between processes. Returns the
+    manifest; what the command printed is left in out/../<out's name>.log."""
     env = dict(os.environ, PYTHONHASHSEED=str(seed), **env)
-    subprocess.run([sys.executable, "-m", "quadmpc", "generate", "--out", str(out), "--real", real],
-                   check=True, capture_output=True, env=env)
+    run = subprocess.run([sys.executable, "-m", "quadmpc", "generate", "--out", str(out), "--real", real],
+                         check=True, capture_output=True, text=True, env=env)
+    out.with_suffix(".log").write_text(run.stdout)
     return json.loads((out / "manifest.json").read_text())
 
 
@@ -97,9 +100,12 @@ def test_the_pin_holds_under_other_blas_kernels(kernel_trees, real, pin):
     (so `make generate` leaves git status clean), although the kernels do move numbers: the trees
     they make are not all byte-identical."""
     trees = [kernel_trees[real, k] for k in BLAS_KERNELS]
+    pinned = json.loads(committed(pin))["files"]
     for folder in trees:
         assert (folder / "manifest.json").read_text() == committed(pin), folder.name
-        assert mismatches(json.loads(committed(pin))["files"], folder) == [], folder.name
+        assert mismatches(pinned, folder) == [], folder.name
+        moved = hashlib.sha256((folder / "quad_mpc.c").read_bytes()).hexdigest() != pinned["quad_mpc.c"]["sha256"]
+        assert ("quad_mpc.c" in folder.with_suffix(".log").read_text()) == moved, "the command names what moved"
     assert len({(folder / "quad_mpc.c").read_bytes() for folder in trees}) > 1
 
 
