@@ -28,6 +28,9 @@ class ConfigError(ValueError):
 
 # The plants the loop can fly (config [plant] model): SPEC §1's seed model, the rigid body, MuJoCo.
 PLANT_MODELS = ("seed", "rigid", "mujoco")
+# [design] xy_frame: the x and y MPCs see world-frame positions and velocities, or the heading
+# frame's (rotated by -yaw), where SPEC §2's x/y subsystems are exact for a rigid body
+XY_FRAMES = ("world", "heading")
 
 
 @dataclass(frozen=True)
@@ -217,6 +220,7 @@ class Config:
     input_box: str
     round_digits: int
     delay_steps: int     # samples between computing a command and the rotors receiving it (0 or 1)
+    xy_frame: str        # the frame the x and y MPCs work in: "world" or "heading" (XY_FRAMES)
     axes: dict           # axis name -> AxisConfig, in AXES order
     observer: ObserverConfig
     sensors: SensorsConfig
@@ -399,6 +403,8 @@ def _build(tree: dict) -> Config:
                                 _number(es, "rate_forgetting", "estimator", lo=0.0, hi=1.0, lo_open=True),
                                 _number(es, "noise_levels", "estimator", lo=0, hi=10, integer=True))
     delay_steps = _number(d, "delay_steps", "design", lo=0, hi=1, integer=True)
+    if d["xy_frame"] not in XY_FRAMES:
+        raise ConfigError(f"'design.xy_frame' = {d['xy_frame']!r}; allowed: {', '.join(map(repr, XY_FRAMES))}")
     s = tree["osqp"]
     osqp = OsqpConfig(
         rho=_number(s, "rho", "osqp", lo=0.0, lo_open=True),
@@ -474,7 +480,7 @@ def _build(tree: dict) -> Config:
         budget_share=_number(t, "budget_share", "target", lo=0.0, hi=1.0, lo_open=True),
         ram_bytes=_number(t, "ram_bytes", "target", lo=1, integer=True),
     )
-    return Config(plant, Ts, d["input_box"], round_digits, delay_steps, axes, observer, sensors, estimator, osqp,
+    return Config(plant, Ts, d["input_box"], round_digits, delay_steps, d["xy_frame"], axes, observer, sensors, estimator, osqp,
                   soft, degraded, qp_solver, active_set, limits, nmpc, target, tree)
 
 

@@ -14,6 +14,8 @@
     kind = "constant"         # px, py, pz (m), yaw_deg; each defaults to 0
     px = 0.0
     # or: kind = "mpc_path", tf_s = 40.0 (optional)
+    # or: kind = "ramp", px, py, pz, yaw_deg as for "constant" and ramp_s: the reference moves at
+    # constant speed from 0 (t = 0) to them (t = ramp_s), then holds (yaw_deg = 360: a full turn)
 
 The reference is always [px, py, pz, yaw] with yaw in rad.
 
@@ -99,7 +101,7 @@ MPC_PATH_CORNERS = 0.5 * np.array(_MPC_LETTERS, dtype=float)   # (15, 2), m
 
 ANGLE_STATES = ("roll", "pitch", "yaw")
 ESTIMATOR_MODES = ("auto", "on", "off")
-REFERENCE_KINDS = ("constant", "mpc_path")
+REFERENCE_KINDS = ("constant", "mpc_path", "ramp")
 _TOP_KEYS = ("name", "duration_s", "x0", "reference", "rotor_bias", "estimator", "noise", "mismatch",
              "gust", "rotor_fault", "glitch")
 
@@ -130,6 +132,17 @@ class ConstantReference:
 
 
 @dataclass(frozen=True)
+class RampReference:
+    """From 0 at t = 0 to a fixed [px, py, pz, yaw] (m, m, m, rad) at t = ramp_s at constant speed,
+    held from then on."""
+    value: tuple
+    ramp_s: float
+
+    def __call__(self, t: float) -> np.ndarray:
+        return min(t / self.ramp_s, 1.0) * np.array(self.value)
+
+
+@dataclass(frozen=True)
 class MpcPathReference:
     """The "MPC" letter path of SPEC §5 with a climb z_ref = min(t / tf, 1)."""
     tf_s: float
@@ -143,7 +156,7 @@ class Scenario:
     name: str
     duration_s: float           # s
     x0: tuple                   # (12,) initial state in STATE_NAMES order (rad, rad/s, m, m/s)
-    ref_signal: ConstantReference | MpcPathReference
+    ref_signal: ConstantReference | RampReference | MpcPathReference
     rotor_bias: float           # added to every rotor command by the plant
     estimator: str              # "auto", "on" or "off"
     noise: Noise | None = None  # on the measured state; None: the controller gets the true state
@@ -286,15 +299,20 @@ def _initial_state(table: dict) -> tuple:
     return tuple(x0[s] for s in STATE_NAMES)
 
 
-def _reference(table: dict) -> ConstantReference | MpcPathReference:
+def _reference(table: dict) -> ConstantReference | RampReference | MpcPathReference:
     if "kind" not in table:
         raise ScenarioError(f"'reference.kind' is required; allowed: {', '.join(REFERENCE_KINDS)}")
     kind = table["kind"]
-    if kind == "constant":
-        check_keys(table, ("kind", "px", "py", "pz", "yaw_deg"), "reference")
+    if kind in ("constant", "ramp"):
+        ramp = ("ramp_s",) if kind == "ramp" else ()
+        check_keys(table, ("kind", "px", "py", "pz", "yaw_deg") + ramp, "reference")
         px, py, pz, yaw_deg = (number(table.get(k, 0.0), f"reference.{k}")
                                for k in ("px", "py", "pz", "yaw_deg"))
-        return ConstantReference((px, py, pz, math.radians(yaw_deg)))
+        value = (px, py, pz, math.radians(yaw_deg))
+        if not ramp:
+            return ConstantReference(value)
+        _required(table, ramp, "reference")
+        return RampReference(value, positive(table["ramp_s"], "reference.ramp_s"))
     if kind == "mpc_path":
         check_keys(table, ("kind", "tf_s"), "reference")
         tf = number(table.get("tf_s", 40.0), "reference.tf_s")

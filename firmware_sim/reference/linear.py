@@ -21,7 +21,7 @@ import numpy as np
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES
 from quadmpc.codegen.design import AxisDesign, Design
-from quadmpc.codegen.model import wrap_angle
+from quadmpc.codegen.model import IDX, euler_rates, wrap_angle
 from quadmpc.codegen.osqp_setup import OSQP_STATUS, make_solver
 from quadmpc.firmware_sim.protocol import StepResult
 from quadmpc.firmware_sim.reference import active_set
@@ -30,6 +30,12 @@ from quadmpc.firmware_sim.reference import active_set
 def input_ok(bounds: np.ndarray, ref_bound: float, xa: np.ndarray, ref: float) -> bool:
     """Finite and within the plausibility limits (NaN fails every comparison)."""
     return bool(np.all(np.abs(xa) <= bounds) and abs(ref) <= ref_bound)
+
+
+def rotated(a: float, b: float, angle: float) -> tuple[float, float]:
+    """(a, b) turned by -angle (rad): a world pair into a frame `angle` ahead."""
+    c, s = math.cos(angle), math.sin(angle)
+    return c * a + s * b, c * b - s * a
 
 
 def clamp_into_slice(H: np.ndarray, h: np.ndarray, e: np.ndarray, k: int, cap: float) -> None:
@@ -125,6 +131,8 @@ class ReferenceController:
         self.last_v = {}                  # axis -> input applied from its last successful solve
         self.plan = {}                    # axis -> (z, y) of its last successful solve
         self.plan_age = {}                # axis -> control steps since that solve
+        self.psi_frame = 0.0              # xy_frame "heading": the heading x and y last worked in
+        self.wz_frame = 0.0               # and the yaw axis' rate with it
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -262,6 +270,40 @@ class ReferenceController:
             x0 = ax.sub.A @ x0 + ax.sub.B[:, 0] * (self.pending[a] + dist)
         return x0, dist
 
+    def to_heading(self, ya: np.ndarray, good: bool, glitch: bool, xf: np.ndarray, rf: np.ndarray) -> None:
+        """x and y into the heading frame of a rigid body (SPEC §1), where their models are exact,
+        in place: their velocity and position in xf (12,) and reference in rf (4,) turned by -psi,
+        their body rates in xf made the roll and pitch rates (the Euler-rate map of R = Rz Ry Rx:
+        yawing while tilted moves the tilt from pitch to roll, which the x and y models' angle =
+        integral of rate would miss).
+
+        psi and the yaw rate are what the yaw axis solves from (its filter's estimate, or its
+        prediction over a glitch, else the measurement ya), held while its input is bad, so a yaw
+        glitch cannot corrupt x and y. What x and y keep from the last sample is in the last psi's
+        frame and turns by the change: their priors' velocity and position (jointly: each pair
+        spans both axes) and the governed references. Their disturbances are body-frame inputs and
+        stay; plans hold no position.
+        """
+        yaw, ax, ay = (self.design.axes[a] for a in ("yaw", "x", "y"))
+        psi = self.psi_frame
+        if good:
+            filtered = yaw.estimator is not None and (yaw.estimator.kind == "kalman" or glitch)
+            e = self.xhat["yaw"] if filtered else ya
+            psi, self.wz_frame = float(e[yaw.sub.output]), float(e[yaw.sub.velocity])
+        turn = psi - self.psi_frame
+        if "x" in self.prior and "y" in self.prior:      # a lone prior has no partner to turn with
+            px, py = self.prior["x"], self.prior["y"]
+            for i, j in ((ax.sub.velocity, ay.sub.velocity), (ax.sub.output, ay.sub.output)):
+                px[i], py[j] = rotated(px[i], py[j], turn)
+        if "x" in self.ref_gov and "y" in self.ref_gov:
+            self.ref_gov["x"], self.ref_gov["y"] = rotated(self.ref_gov["x"], self.ref_gov["y"], turn)
+        self.psi_frame = psi
+        for i, j in (("vx", "vy"), ("px", "py")):
+            xf[IDX[i]], xf[IDX[j]] = rotated(xf[IDX[i]], xf[IDX[j]], psi)
+        rf[ax.ref_index], rf[ay.ref_index] = rotated(rf[ax.ref_index], rf[ay.ref_index], psi)
+        w = (xf[IDX["wx"]], xf[IDX["wy"]], self.wz_frame)
+        xf[IDX["wx"]], xf[IDX["wy"]], _ = euler_rates(w, xf[IDX["roll"]], xf[IDX["pitch"]], "rigid", ops=math)
+
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
         d = self.design
         x = np.asarray(x, dtype=float)
@@ -271,14 +313,24 @@ class ReferenceController:
         iters = np.zeros(4, dtype=int)
         self.axis_us = [0.0] * 4          # wall time of each axis' solve, for benchmarks
         glitches = 0
-        for i, a in enumerate(AXES):
+        # plausibility of the values as measured: no frame turns a plausible state into an implausible one
+        good = {a: input_ok(d.axes[a].bounds, d.axes[a].ref_bound, x[list(d.axes[a].sub.index)],
+                            ref[d.axes[a].ref_index]) for a in AXES}
+        heading = d.config.xy_frame == "heading"
+        if heading:
+            good["x"] = good["y"] = good["x"] and good["y"]      # either mixes both
+        xf, rf = x.copy(), ref.copy()
+        for k in range(len(AXES)):
+            i = (k + AXES.index("yaw")) % len(AXES)      # yaw first: x and y may work in its heading
+            a = AXES[i]
             ax = d.axes[a]
-            xa = x[list(ax.sub.index)]
-            r = ref[ax.ref_index]
-            good = input_ok(ax.bounds, ax.ref_bound, xa, r)
-            glitch = self.estimate(a, xa, good)
+            xa = xf[list(ax.sub.index)]
+            r = rf[ax.ref_index]
+            glitch = self.estimate(a, xa, good[a])
             glitches += glitch
-            if not good:
+            if heading and a == "yaw":
+                self.to_heading(xa, good[a], glitch, xf, rf)
+            if not good[a]:
                 v[i], status[i] = self.us_last[a], st.BAD_INPUT
                 if a in self.plan:
                     self.plan_age[a] += 1     # the plan stays aligned with time
