@@ -40,7 +40,7 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
         # SPEC §7 nominal dispersions: mass and inertia +-10 %, rotor gain +-5 %, bias in [-0.1, 0.1]
         assert (d.mass.lo, d.mass.hi, d.inertia.lo, d.inertia.hi) == (0.9, 1.1, 0.9, 1.1)
         assert (d.rotor_gain.lo, d.rotor_gain.hi, d.rotor_bias.lo, d.rotor_bias.hi) == (0.95, 1.05, -0.1, 0.1)
-        assert c.scenario.estimator == "auto"       # on, since every drawn bias is nonzero
+        assert c.scenario.estimator_enabled
         nominal = (c.noise.rate, c.noise.angle, c.noise.velocity, c.noise.position) == (0.005, 0.003, 0.02, 0.01)
         assert nominal == ("noise10x" not in name and "rate_noise" not in name), name
         if "nominal" in name:

@@ -18,32 +18,32 @@ DEG45 = math.radians(45.0)
 TF = 40.0
 PATH_LENGTH = 10.5 + math.sqrt(2.0)    # halved corners: twelve axis-aligned segments + two diagonals
 
-# file stem -> (nonzero x0 entries, constant reference or None for the path, rotor bias, estimator on)
+# file stem -> (nonzero x0 entries, constant reference or None for the path, rotor bias, estimator on:
+# every scenario but the D1 ones that ask it off)
 EXPECTED = {
-    "r1_x_pos": ({"px": 2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_x_neg": ({"px": -2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_y_pos": ({"py": 2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_y_neg": ({"py": -2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_z_pos": ({"pz": 2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_z_neg": ({"pz": -2.0}, (0, 0, 0, 0), 0.0, False),
-    "r1_yaw_pos": ({"yaw": DEG45}, (0, 0, 0, 0), 0.0, False),
-    "r1_yaw_neg": ({"yaw": -DEG45}, (0, 0, 0, 0), 0.0, False),
-    "t1_x": ({}, (-2, 0, 0, 0), 0.0, False),
-    "t1_y": ({}, (0, -2, 0, 0), 0.0, False),
-    "t1_z": ({}, (0, 0, -2, 0), 0.0, False),
-    "t1_yaw": ({}, (0, 0, 0, DEG45), 0.0, False),
-    "t1_all": ({}, (-2, -2, -2, DEG45), 0.0, False),
-    "p1_path": ({}, None, 0.0, False),
-    "p1_path_est": ({}, None, 0.0, True),
+    "r1_x_pos": ({"px": 2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_x_neg": ({"px": -2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_y_pos": ({"py": 2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_y_neg": ({"py": -2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_z_pos": ({"pz": 2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_z_neg": ({"pz": -2.0}, (0, 0, 0, 0), 0.0, True),
+    "r1_yaw_pos": ({"yaw": DEG45}, (0, 0, 0, 0), 0.0, True),
+    "r1_yaw_neg": ({"yaw": -DEG45}, (0, 0, 0, 0), 0.0, True),
+    "t1_x": ({}, (-2, 0, 0, 0), 0.0, True),
+    "t1_y": ({}, (0, -2, 0, 0), 0.0, True),
+    "t1_z": ({}, (0, 0, -2, 0), 0.0, True),
+    "t1_yaw": ({}, (0, 0, 0, DEG45), 0.0, True),
+    "t1_all": ({}, (-2, -2, -2, DEG45), 0.0, True),
+    "p1_path": ({}, None, 0.0, True),
     "d1_t1_z": ({}, (0, 0, -2, 0), -0.1, True),
     "d1_t1_z_noest": ({}, (0, 0, -2, 0), -0.1, False),
     "d1_t1_all": ({}, (-2, -2, -2, DEG45), -0.1, True),
     "d1_path": ({}, None, -0.1, True),
     "d1_path_noest": ({}, None, -0.1, False),
     # N1 (NMPC): T1's px step, the diagonal step (px and py together) and P1, from rest
-    "n1_x": ({}, (-2, 0, 0, 0), 0.0, False),
-    "n1_diag": ({}, (-2, -2, 0, 0), 0.0, False),
-    "n1_path": ({}, None, 0.0, False),
+    "n1_x": ({}, (-2, 0, 0, 0), 0.0, True),
+    "n1_diag": ({}, (-2, -2, 0, 0), 0.0, True),
+    "n1_path": ({}, None, 0.0, True),
 }
 
 
@@ -145,7 +145,7 @@ def test_angles_in_degrees_and_defaults(tmp_path):
     assert x0[IDX["roll"]] == pytest.approx(math.radians(10.0), abs=1e-15)
     assert x0[IDX["pitch"]] == -0.1 and x0[IDX["vz"]] == 1.0
     np.testing.assert_array_equal(sc.reference(0.0), [0.0, 0.0, 1.0, 0.0])
-    assert sc.estimator_enabled    # "auto" with a nonzero bias
+    assert sc.estimator_enabled    # by default
 
 
 BASE = 'name = "s"\nduration_s = 10.0\n'
@@ -188,7 +188,9 @@ def test_scenario_error_is_a_value_error():
 
 @pytest.mark.parametrize("text, allowed", [
     (BASE + '[reference]\nkind = "circle"\n', "constant, mpc_path"),
-    (BASE + 'estimator = "maybe"\n' + CONST, "auto, on, off"),
+    (BASE + 'estimator = "maybe"\n' + CONST, "allowed: on, off"),
+    (BASE + 'estimator = "auto"\n' + CONST,
+     "'estimator' = 'auto' (on only with a rotor_bias: gone, a controller cannot know the bias); allowed: on, off"),
     (BASE + CONST + "yaw = 0.5\n", "kind, px, py, pz, yaw_deg"),
 ])
 def test_scenario_error_says_what_is_allowed(tmp_path, text, allowed):

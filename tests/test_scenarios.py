@@ -98,7 +98,7 @@ def test_offset_free_z_on_the_path(fly, controller):
     1 mm from 10 s on, with [estimator] disturbance_sigma = 0.001). Without the estimator the bias
     costs centimetres."""
     biased, _ = fly(controller, "d1_path")
-    clean, _ = fly(controller, "p1_path_est")
+    clean, _ = fly(controller, "p1_path")
     noest, _ = fly(controller, "d1_path_noest")
     z, r = IDX["pz"], 2
     e_biased = biased.x[:, z] - biased.ref[:, r]

@@ -308,7 +308,7 @@ def test_pil_removes_the_rotor_bias_on_the_path(pil_fly):
     stays within 1 mm of the unbiased run once the estimator has converged (as in the SIL,
     tests/test_scenarios.py: 1.04e-3 at t = 8 s, within 1 mm from 10 s on)."""
     biased, mb = pil_fly("d1_path")
-    clean, _ = pil_fly("p1_path_est")
+    clean, _ = pil_fly("p1_path")
     z, r = IDX["pz"], 2
     after = biased.t >= 10.0
     e_biased = biased.x[:, z] - biased.ref[:, r]

@@ -4,7 +4,7 @@
     name = "r1_x_pos"
     duration_s = 10.0
     rotor_bias = 0.0          # optional, added to every rotor command by the plant
-    estimator = "auto"        # optional: "auto" (on when rotor_bias != 0), "on", "off"
+    estimator = "on"          # optional: "on" (default: the design's disturbance estimate runs), "off"
 
     [x0]                      # optional, every state defaults to 0; angles in rad or with _deg
     px = 2.0
@@ -100,7 +100,7 @@ _MPC_LETTERS = [
 MPC_PATH_CORNERS = 0.5 * np.array(_MPC_LETTERS, dtype=float)   # (15, 2), m
 
 ANGLE_STATES = ("roll", "pitch", "yaw")
-ESTIMATOR_MODES = ("auto", "on", "off")
+ESTIMATOR_MODES = ("on", "off")
 REFERENCE_KINDS = ("constant", "mpc_path", "ramp")
 _TOP_KEYS = ("name", "duration_s", "x0", "reference", "rotor_bias", "estimator", "noise", "mismatch",
              "gust", "rotor_fault", "glitch")
@@ -158,7 +158,7 @@ class Scenario:
     x0: tuple                   # (12,) initial state in STATE_NAMES order (rad, rad/s, m, m/s)
     ref_signal: ConstantReference | RampReference | MpcPathReference
     rotor_bias: float           # added to every rotor command by the plant
-    estimator: str              # "auto", "on" or "off"
+    estimator: str              # "on" or "off"
     noise: Noise | None = None  # on the measured state; None: the controller gets the true state
     mismatch: Mismatch = Mismatch()
     gusts: tuple = ()           # Gust events
@@ -175,8 +175,6 @@ class Scenario:
 
     @property
     def estimator_enabled(self) -> bool:
-        if self.estimator == "auto":
-            return self.rotor_bias != 0.0
         return self.estimator == "on"
 
 
@@ -339,9 +337,11 @@ def load_scenario(path: str | Path) -> Scenario:
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"'name' must be a non-empty string, got {name!r}")
     duration = positive(tree["duration_s"], "duration_s")
-    estimator = tree.get("estimator", "auto")
+    # on unless asked off: whether the plant has a bias is hidden from a real controller
+    estimator = tree.get("estimator", "on")
     if estimator not in ESTIMATOR_MODES:
-        raise ScenarioError(f"'estimator' = {estimator!r}; allowed: {', '.join(ESTIMATOR_MODES)}")
+        gone = " (on only with a rotor_bias: gone, a controller cannot know the bias)" if estimator == "auto" else ""
+        raise ScenarioError(f"'estimator' = {estimator!r}{gone}; allowed: {', '.join(ESTIMATOR_MODES)}")
     return Scenario(
         name=name,
         duration_s=duration,
