@@ -41,16 +41,28 @@ DERIVED = "manifest.json"
 
 
 def _position(v: float) -> float:
-    """v on the tolerance grid: one unit is RTOL relative, ATOL absolute near zero."""
-    return math.asinh(v * RTOL / ATOL) / RTOL
+    """v on the tolerance grid: one unit is RTOL relative, ATOL absolute near zero (for the
+    largest doubles, whose scaling overflows, asinh's logarithm)."""
+    x = v * (RTOL / ATOL)
+    if not math.isfinite(x):
+        return math.copysign(math.log(2) + math.log(abs(v)) + math.log(RTOL / ATOL), v) / RTOL
+    return math.asinh(x) / RTOL
 
 
-def _numbers(text: str) -> list[float]:
-    return [float(value) for value, _ in NUMBER.findall(text)]
+def _split(text: str) -> tuple[str, list[float]]:
+    """(the SHA-256 of the text with every number replaced by the placeholder, the numbers' grid
+    positions). A literal beyond the double range stays text: a hex hash may read as one
+    (001e074278401817)."""
+    positions = []
 
+    def placeholder(m):
+        v = float(m.group(1))
+        if math.isinf(v):
+            return m.group(0)
+        positions.append(_position(v))
+        return PLACEHOLDER + m.group(2)
 
-def _tokens_sha(text: str) -> str:
-    return hashlib.sha256(NUMBER.sub(PLACEHOLDER + r"\2", text).encode()).hexdigest()
+    return hashlib.sha256(NUMBER.sub(placeholder, text).encode()).hexdigest(), positions
 
 
 def _cells_sha(positions: list[float], grid: list[int]) -> str:
@@ -71,10 +83,10 @@ def _grid_bits(text: str, count: int) -> list[int]:
 
 def pin_text(text: str) -> dict:
     """The pin of one file's text: {"tokens", "numbers", "grid", "cells"}."""
-    positions = [_position(v) for v in _numbers(text)]
+    tokens, positions = _split(text)
     # on grid 0 a number is a quarter cell or more from an edge when its fraction is in [0.25, 0.75)
     grid = [0 if 0.25 <= t - math.floor(t) < 0.75 else 1 for t in positions]
-    return {"tokens": _tokens_sha(text), "numbers": len(positions), "grid": _grid_hex(grid),
+    return {"tokens": tokens, "numbers": len(positions), "grid": _grid_hex(grid),
             "cells": _cells_sha(positions, grid)}
 
 
@@ -97,10 +109,10 @@ def mismatches(files: dict, folder: Path) -> list[str]:
     problems += [f"{rel}: missing" for rel in sorted(pinned - found)]
     for rel in sorted(found & pinned):
         pin, text = files[rel], (folder / rel).read_text()
-        positions = [_position(v) for v in _numbers(text)]
+        tokens, positions = _split(text)
         if "tokens" not in pin:
             problems.append(f"{rel}: the manifest holds no pin of it (made before codegen.pin)")
-        elif _tokens_sha(text) != pin["tokens"] or len(positions) != pin["numbers"]:
+        elif tokens != pin["tokens"] or len(positions) != pin["numbers"]:
             problems.append(f"{rel}: its text (everything but the numbers' values) differs")
         elif _cells_sha(positions, _grid_bits(pin["grid"], len(positions))) != pin["cells"]:
             problems.append(f"{rel}: a number is off its pinned value by more than the tolerance "

@@ -53,6 +53,17 @@ def test_any_other_change_does_not(tmp_path, old, new):
     assert "text" in problem
 
 
+def test_numbers_beyond_the_double_range_are_pinned_too(tmp_path):
+    """A config hash such as 001e074278401817 reads as a number beyond the double range: it is
+    text, pinned exactly; the largest doubles overflow the grid's scaling and are numbers still."""
+    text = 'hash "001e074278401817", max 1.7976931348623157e+308'
+    assert check(tmp_path, text, pinned=text) == []
+    (problem,) = check(tmp_path, text.replace("001e074278401817", "001e074278401818"), pinned=text)
+    assert "text" in problem
+    (problem,) = check(tmp_path, text.replace("e+308", "e+307"), pinned=text)
+    assert "off its pinned value" in problem
+
+
 @pytest.mark.parametrize("k", range(8))
 def test_the_chosen_grid_keeps_every_value_a_quarter_cell_from_an_edge(tmp_path, k):
     """Wherever a value lies in its cell (eighths of a cell apart here), moves of just under a
