@@ -58,7 +58,7 @@ def flown(tmp_path_factory):
 
 def test_runner_resets_then_sets_the_estimator_then_steps_once_per_sample(flown):
     _, controller, _, _ = flown
-    assert controller.calls[:2] == ["reset", ("estimator", False)]
+    assert controller.calls[:2] == ["reset", ("estimator", True)]     # the scenario says nothing: on
     assert controller.calls[2:] == ["step"] * 50             # 10 s at Ts = 0.2
 
 
