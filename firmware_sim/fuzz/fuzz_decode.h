@@ -12,7 +12,8 @@
  *   nearby          the previous step's entries plus a small move: a trajectory for the warm starts
  *   specials        every entry chosen between plausible and SPECIALS
  *   raw             every entry an arbitrary bit pattern of quad_real
- * The includer defines quad_real (its controller's header) and FUZZ_BOUND[16] (fuzz_limits.h).
+ * The includer defines quad_real (its controller's header), FUZZ_BOUND[16] (fuzz_limits.h) and
+ * FUZZ_MAX_SOLVES (below).
  */
 #ifndef FUZZ_DECODE_H
 #define FUZZ_DECODE_H
@@ -25,7 +26,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define FUZZ_MAX_CALLS 32          /* calls per input: bounds the time of one input */
+/* Calls per pass of an input. What an input costs is the QPs its steps solve (even at the caps the
+ * targets are built with, targets.py, a solve costs many times any other call, a rejected input
+ * included), so a pass also ends once its steps have solved FUZZ_MAX_SOLVES QPs (the includer
+ * defines it). Between the solves there is room for cheap calls: rejected input ages the plans,
+ * and the NMPC's runs out after N steps. */
+#define FUZZ_MAX_CALLS 32
 
 /* A violated check: say which, then abort (libFuzzer saves the input as a crash). */
 #define FUZZ_CHECK(cond, what)                                                               \
@@ -141,24 +147,27 @@ static int fuzz_entry_ok(quad_real v, quad_real bound)
 }
 
 /* One input, run twice: begin() (the controller's init and the target's expectations), then one
- * call(r, op, rec) per op byte, which performs and checks the call and writes what it returned into
- * rec (rec_size bytes, zeroed first; at most FUZZ_MAX_RECORD). The second pass must write the same
+ * call(r, op, rec) per op byte, which performs and checks the call, writes what it returned into
+ * rec (rec_size bytes, zeroed first; at most FUZZ_MAX_RECORD) and returns the number of QPs it had
+ * to solve; the pass ends once they reach FUZZ_MAX_SOLVES. The second pass must write the same
  * bytes: init resets every piece of state a step reads. */
 #define FUZZ_MAX_RECORD 128
 static void fuzz_sequence(const uint8_t *data, size_t size, void (*begin)(void),
-                          void (*call)(fuzz_reader *r, unsigned op, void *rec), size_t rec_size)
+                          int (*call)(fuzz_reader *r, unsigned op, void *rec), size_t rec_size)
 {
     static unsigned char first[FUZZ_MAX_CALLS][FUZZ_MAX_RECORD];
     unsigned char rec[FUZZ_MAX_RECORD];
-    int pass;
+    int pass, solves;
     FUZZ_CHECK(rec_size <= FUZZ_MAX_RECORD, "the record fits");
     for (pass = 0; pass < 2; pass++) {
         fuzz_reader r = { data, size, 0 };
         begin();
-        for (fuzz_call = 0; fuzz_call < FUZZ_MAX_CALLS && !fuzz_done(&r); fuzz_call++) {
+        solves = 0;
+        for (fuzz_call = 0; fuzz_call < FUZZ_MAX_CALLS && solves < FUZZ_MAX_SOLVES && !fuzz_done(&r);
+             fuzz_call++) {
             unsigned op = fuzz_u8(&r);
             memset(rec, 0, rec_size);
-            call(&r, op, rec);
+            solves += call(&r, op, rec);
             if (pass == 0) {
                 memcpy(first[fuzz_call], rec, rec_size);
             } else {

@@ -15,6 +15,9 @@
  * (init resets every piece of state a step reads). A violated check aborts.
  */
 #include "quad_mpc.h"
+/* A pass ends once its steps have solved 5 axis QPs: two steps of all four axes at most, or five of
+ * one axis (an estimator's restart takes three: its first sample, then two glitches in a row). */
+#define FUZZ_MAX_SOLVES 5
 #include "fuzz_decode.h"
 #include "fuzz_limits.h"
 
@@ -31,21 +34,31 @@ static quad_real prev[16];         /* the previous step's x and ref */
 static quad_real d_prev;           /* the last d_hat reported ... */
 static int d_known;                /* ... unless a call passed info = NULL since */
 
-/* The checks of one step. */
-static void check_step(const quad_real v[16], const quad_real u[4], int ret, const quad_mpc_info *info)
+/* Which axes' input the step must reject (bad[a] = 1): an entry non-finite or implausible. Returns
+ * the number of axes left to solve. */
+static int rejected_axes(const quad_real v[16], int bad[4])
 {
-    int a, i, first = QUAD_MPC_SOLVED, bad[4] = { 0, 0, 0, 0 };
-    FUZZ_CHECK(fuzz_u_ok(u, QUAD_MPC_U_MIN, QUAD_MPC_U_MAX), "u finite and inside the rotor limits");
-    FUZZ_CHECK(ret >= 0 && ret < FUZZ_STATUS_COUNT, "the return value is a documented status");
-    if (info == NULL) {
-        d_known = 0;
-        return;
-    }
+    int a, i, solves = 0;
+    for (a = 0; a < 4; a++) bad[a] = 0;
     for (i = 0; i < 12; i++) {
         if (!fuzz_entry_ok(v[i], FUZZ_BOUND[i])) bad[FUZZ_STATE_AXIS[i]] = 1;
     }
     for (i = 0; i < 4; i++) {
         if (!fuzz_entry_ok(v[12 + i], FUZZ_BOUND[12 + i])) bad[FUZZ_REF_AXIS[i]] = 1;
+    }
+    for (a = 0; a < 4; a++) solves += !bad[a];
+    return solves;
+}
+
+/* The checks of one step; bad: its rejected axes. */
+static void check_step(const int bad[4], const quad_real u[4], int ret, const quad_mpc_info *info)
+{
+    int a, first = QUAD_MPC_SOLVED;
+    FUZZ_CHECK(fuzz_u_ok(u, QUAD_MPC_U_MIN, QUAD_MPC_U_MAX), "u finite and inside the rotor limits");
+    FUZZ_CHECK(ret >= 0 && ret < FUZZ_STATUS_COUNT, "the return value is a documented status");
+    if (info == NULL) {
+        d_known = 0;
+        return;
     }
     for (a = 0; a < 4; a++) {
         int s = info->status[a], it = info->iterations[a];
@@ -77,7 +90,7 @@ static void begin(void)
     quad_mpc_init();
 }
 
-static void call(fuzz_reader *r, unsigned op, void *out)
+static int call(fuzz_reader *r, unsigned op, void *out)
 {
     record *rec = out;
     if (op < 8) {
@@ -92,15 +105,16 @@ static void call(fuzz_reader *r, unsigned op, void *out)
     } else {
         quad_mpc_info info, *ip = op >= 248 ? NULL : &info;
         quad_real v[16], u[4];
-        int a;
+        int a, bad[4], solves;
         for (a = 0; a < 4; a++) {                 /* a field the step forgot to write fails a check */
             info.status[a] = -1;
             info.iterations[a] = -1;
         }
         info.d_hat = (quad_real)NAN;
         fuzz_vector(r, FUZZ_BOUND, prev, v);
+        solves = rejected_axes(v, bad);
         rec->ret = quad_mpc_step(v, v + 12, u, ip);
-        check_step(v, u, rec->ret, ip);
+        check_step(bad, u, rec->ret, ip);
         memcpy(prev, v, sizeof prev);
         memcpy(rec->u, u, sizeof u);
         if (ip != NULL) {
@@ -108,7 +122,9 @@ static void call(fuzz_reader *r, unsigned op, void *out)
             memcpy(rec->iterations, info.iterations, sizeof rec->iterations);
             rec->d_hat = info.d_hat;
         }
+        return solves;
     }
+    return 0;
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);

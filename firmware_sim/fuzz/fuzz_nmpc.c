@@ -15,6 +15,9 @@
  * A violated check aborts.
  */
 #include "quad_nmpc.h"
+/* A pass ends once its steps have solved 2 QPs: a solve warm-started by the last one, or a cold
+ * start after N rejected steps. */
+#define FUZZ_MAX_SOLVES 2
 #include "fuzz_decode.h"
 #include "fuzz_limits.h"
 
@@ -27,15 +30,23 @@ typedef struct {
 static quad_real prev[16];         /* the previous step's x and ref */
 static int since;                  /* steps since the last converged plan */
 
-/* The checks of one step; `since` counts as the header defines the plan's life (N: no plan). */
-static void check_step(const quad_real v[16], const quad_real u[4], int ret, const quad_nmpc_info *info)
+/* 1 if the step must reject its input: an entry of x or ref non-finite or implausible. */
+static int rejected(const quad_real v[16])
 {
-    int i, bad = 0;
+    int i;
+    for (i = 0; i < 16; i++) {
+        if (!fuzz_entry_ok(v[i], FUZZ_BOUND[i])) return 1;
+    }
+    return 0;
+}
+
+/* The checks of one step (bad: it must reject its input); `since` counts as the header defines the
+ * plan's life (N: no plan). */
+static void check_step(int bad, const quad_real u[4], int ret, const quad_nmpc_info *info)
+{
+    int i;
     FUZZ_CHECK(fuzz_u_ok(u, QUAD_NMPC_U_MIN, QUAD_NMPC_U_MAX), "u finite and inside the rotor limits");
     FUZZ_CHECK(ret >= 0 && ret < FUZZ_STATUS_COUNT, "the return value is a documented status");
-    for (i = 0; i < 16; i++) {
-        if (!fuzz_entry_ok(v[i], FUZZ_BOUND[i])) bad = 1;
-    }
     FUZZ_CHECK((ret == QUAD_NMPC_BAD_INPUT) == bad,
                "BAD_INPUT exactly when an entry of x or ref is non-finite or implausible");
     if (since < QUAD_NMPC_N) ++since;
@@ -66,7 +77,7 @@ static void begin(void)
     quad_nmpc_init();
 }
 
-static void call(fuzz_reader *r, unsigned op, void *out)
+static int call(fuzz_reader *r, unsigned op, void *out)
 {
     record *rec = out;
     if (op < 8) {
@@ -75,11 +86,13 @@ static void call(fuzz_reader *r, unsigned op, void *out)
     } else {
         quad_nmpc_info info, *ip = op >= 248 ? NULL : &info;
         quad_real v[16], u[4];
+        int bad;
         info.status = info.fallback = info.iterations = -1;   /* unwritten fields fail a check */
         info.kkt = (quad_real)NAN;
         fuzz_vector(r, FUZZ_BOUND, prev, v);
+        bad = rejected(v);
         rec->ret = quad_nmpc_step(v, v + 12, u, ip);
-        check_step(v, u, rec->ret, ip);
+        check_step(bad, u, rec->ret, ip);
         memcpy(prev, v, sizeof prev);
         memcpy(rec->u, u, sizeof u);
         if (ip != NULL) {
@@ -88,7 +101,9 @@ static void call(fuzz_reader *r, unsigned op, void *out)
             rec->iterations = info.iterations;
             rec->kkt = info.kkt;
         }
+        return !bad;
     }
+    return 0;
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);

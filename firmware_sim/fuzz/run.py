@@ -22,31 +22,34 @@ from quadmpc.firmware_sim.host.tools import ensure_clang_tools
 from quadmpc.firmware_sim.paths import cache_dir
 
 MAX_LEN = 1200            # bytes per input: 32 calls of mostly 34 bytes (fuzz_decode.h)
-# One input slower than this is a finding (a hang). Every step is bounded by the iteration caps,
-# but an input is 2 x 32 steps, and at the default caps a sanitized, coverage-instrumented linear
-# step takes up to ~0.16 s of CPU (measured: 10 s for a 32-call input at the caps), while the
-# wall clock libFuzzer times runs several times slower on a loaded 2-core machine.
-TIMEOUT_S = 120
-# Full-length inputs from the start (libFuzzer's default grows the length limit with the number of
-# runs, and at ~20 runs a second it stays at one or two calls for minutes): the sequences matter.
+# One input slower than this is a finding (a hang). The solves an input may make (fuzz_decode.h's
+# budget) at the targets' caps take about a millisecond under the sanitizers at most; the timeout
+# is ten thousand times that, so a loaded machine never trips it and a hang does within seconds.
+TIMEOUT_S = 10
+# Inputs up to MAX_LEN from the start (libFuzzer's default starts from a few bytes and raises the
+# limit only as runs without new coverage go by): a step alone is 34 bytes, and the sequences matter.
 LEN_CONTROL = 0
 DONE = re.compile(r"^Done \d+ runs in \d+ second\(s\)$", re.M)
 
 
 def seeds() -> dict:
-    """Starting inputs {name: bytes}: whole sequences the byte mutations would take long to build
+    """Starting inputs {name: bytes}: sequences the byte mutations would take long to build
     (fuzz_decode.h: a step is 0x20, a mode byte, then mostly 32 bytes of two per entry)."""
     rng = random.Random(13)
 
     def steps(mode: int, count: int, extra: int = 0) -> bytes:
         return b"".join(bytes([0x20, mode]) + rng.randbytes(32 + extra) for _ in range(count))
 
+    # steps of the specials mode (0xE8) whose every entry is special 140 % 20 = 0, NaN: every axis
+    # rejected, for more steps than any target's horizon
+    rejected = (bytes([0x20, 0xE8]) + bytes([140]) * 16) * 6
     return {
-        "seed-hover": b"".join(bytes([0x20, 0x00]) + bytes(32) for _ in range(32)),
-        "seed-plausible": steps(0x10, 32),
-        "seed-trajectory": bytes([0x0C]) + steps(0x10, 1) + steps(0xD0, 31),       # estimator off, then a path
-        "seed-far-and-back": steps(0xB0, 8) + steps(0x10, 1) + steps(0xD0, 23),
-        "seed-specials": b"".join(steps(0x80, 1, 2) + steps(0x10, 1) for _ in range(16)),
+        "seed-hover": (bytes([0x20, 0x00]) + bytes(32)) * 2,
+        "seed-plausible": steps(0x10, 2),
+        "seed-trajectory": bytes([0x0C]) + steps(0x10, 1) + steps(0xD0, 1),       # estimator off, then a path
+        "seed-far-and-back": steps(0xB0, 1) + steps(0x10, 1),
+        "seed-specials": steps(0x80, 1, 2) + steps(0x10, 1),
+        "seed-plan-runs-out": steps(0x10, 1) + rejected + steps(0x10, 1),
     }
 
 

@@ -1,9 +1,9 @@
 """The fuzz targets: each generated controller the fuzzer drives, and how it is built.
 
 A target is one controller API (linear: quad_mpc.h, per QP backend; nmpc: quad_nmpc.h, rti) in one
-real type, generated from the default config or the flight profile with the backend's overrides. It is built two ways from
-the same harness (fuzz_linear.c or fuzz_nmpc.c, with fuzz_decode.h) and the library the generated
-Makefile builds:
+real type, generated from the default config or the backend's flight profile, with the backend's
+overrides and the fuzz caps (CAPS) on top. It is built two ways from the same harness
+(fuzz_linear.c or fuzz_nmpc.c, with fuzz_decode.h) and the library the generated Makefile builds:
     fuzzer   clang -fsanitize=fuzzer,address,undefined: libFuzzer's coverage-guided main
     replay   gcc (or clang) -fsanitize=address,undefined with corpus_main.c: runs saved inputs
 Each build also gets fuzz_limits.h, written from the design: the plausibility bounds of config
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from quadmpc.codegen import status as st
-from quadmpc.codegen.config import AXES, Config, load_config
+from quadmpc.codegen.config import AXES, Config, load_config, override
 from quadmpc.codegen.design import design
 from quadmpc.codegen.nmpc_problem import reference_bounds, state_bounds
 from quadmpc.codegen.output import c_number, file_hashes
@@ -28,13 +28,37 @@ from quadmpc.firmware_sim.paths import cache_dir
 
 HERE = Path(__file__).resolve().parent
 REALS = ("float", "double")
-# The linear controller's QP backends: name -> the config overrides that select it. Fuzzing another
-# backend is one more entry here.
-LINEAR_BACKENDS = {"osqp": {}}
+# The controllers' solvers: name -> (the config overrides that select it, its flight profile or
+# None). Fuzzing another linear QP backend is one more entry here. The NMPC has no flight target:
+# flight.toml's [nmpc] sets only what CAPS set.
+LINEAR_BACKENDS = {"osqp": ({"qp": {"solver": "osqp"}}, "flight_osqp"),
+                   "active_set": ({"qp": {"solver": "active_set"}}, "flight")}
+NMPC_SOLVERS = {"rti": ({}, None)}
+# What every target is built with, on top of its profile: caps under which a sanitized step takes
+# well under a millisecond and each of its outcomes is still reached, sooner instead of slowly.
+#   N = 4 (linear and NMPC): a QP's work grows with the horizon, its code paths do not; and from
+#     many states the terminal set is out of reach in four steps, so infeasible QPs are common
+#     (the active set proves it within its cap; OSQP's detection needs many more iterations than
+#     its cap, and takes the same fallback as MAX_ITER);
+#   OSQP 2 ADMM iterations: a warm start near its plan solves in one, anything else hits the cap;
+#   active set 4: warm starts and small working-set changes solve, the rest hits the cap and goes
+#     on from its working set the next step;
+#   NMPC 12 ADMM iterations, rho updated once after 4: steps near the last plan solve, the others
+#     fall back to the plan, then (N steps on) to hover;
+#   reinit_after 1: an estimator restarts on the second glitch in a row (fuzz_linear.c's budget).
+CAPS = {"axes": {a: {"N": 4, "max_iter": 2} for a in AXES},
+        "active_set": {"max_iter": {a: 4 for a in AXES}},
+        "nmpc": {"N": 4, "qp_max_iter": 12, "qp_rho_check": 4, "qp_rho_updates": 1},
+        "estimator": {"reinit_after": 1}}
 HARNESS = {"linear": "fuzz_linear.c", "nmpc": "fuzz_nmpc.c"}
 LIBRARY = {"linear": "libquad_mpc.a", "nmpc": "libquad_nmpc.a"}
 SANITIZERS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer")
 CFLAGS = ("-O2", "-g") + SANITIZERS
+# The controller library gets edge coverage but no comparison tracing: its comparisons are loop
+# bounds and tests of computed reals, which guide no mutation of the input's bytes, and their hooks
+# made a step several times slower (most of a solve's time in `perf record`). The harness, whose
+# comparisons decode the bytes, keeps them.
+LIB_COVERAGE = ("-fsanitize=fuzzer-no-link", "-fno-sanitize-coverage=trace-cmp")
 
 
 @dataclass(frozen=True)
@@ -43,20 +67,21 @@ class Target:
     api: str                                        # "linear" or "nmpc"
     real: str                                       # "float" or "double"
     profile: str | None = None                      # a built-in config (None: the default)
-    overrides: dict = field(default_factory=dict)   # config overrides (the QP backend)
+    overrides: dict = field(default_factory=dict)   # config overrides (the solver), under CAPS
 
     def config(self) -> Config:
-        return load_config(self.profile, overrides=self.overrides or None)
+        return override(load_config(self.profile, overrides=self.overrides or None), CAPS)
 
 
 def _targets() -> tuple:
-    """Every backend in both real types on the default config, and the flight profile (iteration
-    caps hit often, the reference governor on) in float, the type it flies in."""
+    """Every solver in both real types on the default config, and on its flight profile (reference
+    governor, and for the active set degraded sensing) in float, the type it flies in."""
     targets = []
-    for api, variants in (("linear", LINEAR_BACKENDS), ("nmpc", {"rti": {}})):
-        for variant, overrides in variants.items():
-            targets += [Target(f"{api}_{variant}_{real}", api, real, None, overrides) for real in REALS]
-            targets.append(Target(f"{api}_{variant}_flight_float", api, "float", "flight", overrides))
+    for api, solvers in (("linear", LINEAR_BACKENDS), ("nmpc", NMPC_SOLVERS)):
+        for solver, (overrides, flight) in solvers.items():
+            targets += [Target(f"{api}_{solver}_{real}", api, real, None, overrides) for real in REALS]
+            if flight:
+                targets.append(Target(f"{api}_{solver}_flight_float", api, "float", flight, overrides))
     return tuple(targets)
 
 
@@ -112,7 +137,7 @@ def build(target: Target, kind: str, cc: str = "gcc", gen: Path | None = None) -
         raise ValueError(f"kind must be 'fuzzer' or 'replay', got {kind!r}")
     cc = "clang" if kind == "fuzzer" else cc
     gen = generated_tree(target) if gen is None else Path(gen)
-    lib_flags = CFLAGS + (("-fsanitize=fuzzer-no-link",) if kind == "fuzzer" else ())
+    lib_flags = CFLAGS + (LIB_COVERAGE if kind == "fuzzer" else ())
     link_flags = CFLAGS + (("-fsanitize=fuzzer",) if kind == "fuzzer" else ())
     harness = [HERE / HARNESS[target.api]] + ([] if kind == "fuzzer" else [HERE / "corpus_main.c"])
     header = limits_header(target)
