@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .resources import CONFIGS, resolve
+from .vehicle import MAX_CONDITION, SPINS, Rotor, condition, hover_input, mixing_matrix
 
 AXES = ("x", "y", "z", "yaw")
 AXIS_STATES = {"x": 4, "y": 4, "z": 2, "yaw": 2}
@@ -37,13 +38,15 @@ XY_FRAMES = ("world", "heading")
 class PlantConfig:
     mass: float          # kg
     gravity: float       # m/s^2
-    inertia: tuple       # (Ixx, Iyy, Izz), kg m^2
-    k_F: float           # N per unit rotor command
-    k_M: float           # N m per unit rotor command
-    arm: float           # m
+    inertia: tuple       # (Ixx, Iyy, Izz), kg m^2, the design's (principal axes along the body's)
+    k_F: float | None    # N per unit rotor command  \ the plus-frame shorthand (codegen.vehicle.plus_frame);
+    k_M: float | None    # N m per unit rotor command | None when the vehicle is its rotor tables
+    arm: float | None    # m                          /
     u_min: float         # rotor command limits
     u_max: float
+    rotors: tuple        # codegen.vehicle.Rotor per [[plant.rotor]] table, in u[] order; (): the shorthand
     # The flown plant only (the design's model is SPEC §1's; see firmware_sim/loop/plant.py):
+    true_inertia: tuple          # (3, 3) rows, kg m^2, the body the plants fly; (): diag(inertia)
     model: str                   # PLANT_MODELS
     motor_time_constant_s: float # first-order rotor lag, s; 0: none
     drag_linear: tuple           # (x, y, z) in the body frame, N per m/s
@@ -242,6 +245,29 @@ class Config:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+SHORTHAND = ("k_F", "k_M", "arm")     # [plant]'s plus-frame shorthand of the rotors
+
+
+def _merge_user(base: dict, over: dict) -> dict:
+    """_merge of a user tree: a vehicle is its [[plant.rotor]] tables or the plus-frame shorthand,
+    never both. Rotor tables drop the defaults' shorthand from the tree, so the effective config
+    shows the vehicle as given (and --show round-trips)."""
+    plant = over.get("plant")
+    if isinstance(plant, dict):
+        named = [k for k in SHORTHAND if k in plant]
+        if plant.get("rotor"):
+            if named:
+                raise ConfigError(f"'plant.rotor' tables and the plus-frame shorthand "
+                                  f"{', '.join(f'plant.{k}' for k in named)} are both given: give one")
+            base = copy.deepcopy(base)
+            for k in SHORTHAND:
+                base["plant"].pop(k, None)
+        elif named and "k_F" not in base["plant"]:
+            raise ConfigError(f"'plant.{named[0]}' is the plus-frame shorthand, and this vehicle is its "
+                              "'plant.rotor' tables: change those")
+    return _merge(base, over, "")
+
+
 def _merge(base: dict, over: dict, path: str) -> dict:
     out = copy.deepcopy(base)
     for key, value in over.items():
@@ -352,25 +378,90 @@ def _flown_plant(p: dict) -> dict:
                 **drag, mjcf=mjcf, mjcf_actuators=tuple(names))
 
 
+def _rotor_tables(tables) -> tuple:
+    """The vehicle's Rotors of [[plant.rotor]] (a list of tables), each checked."""
+    if not isinstance(tables, list) or len(tables) != 4 or not all(isinstance(t, dict) for t in tables):
+        count = len(tables) if isinstance(tables, list) else tables
+        raise ConfigError(f"'plant.rotor' must be 4 [[plant.rotor]] tables (one per rotor, in the order of "
+                          f"the C's u[]), got {count!r}")
+    out = []
+    for i, t in enumerate(tables):
+        path = f"plant.rotor[{i}]"
+        keys = {"position", "direction", "k_F", "k_M"}
+        if set(t) != keys:
+            raise ConfigError(f"'{path}' must have exactly the keys {', '.join(sorted(keys))}; got "
+                              f"{', '.join(sorted(t))}")
+        if t["direction"] not in SPINS:
+            raise ConfigError(f"'{path}.direction' = {t['direction']!r}; allowed: 'cw', 'ccw' (seen from above)")
+        position = _vector(t, "position", path, 2)
+        if not all(math.isfinite(c) for c in position):
+            raise ConfigError(f"'{path}.position' = {list(position)!r} must be finite")
+        out.append(Rotor(position, SPINS[t["direction"]], _number(t, "k_F", path, lo=0.0, lo_open=True),
+                         _number(t, "k_M", path, lo=0.0, lo_open=True)))
+    return tuple(out)
+
+
+def _true_inertia(p: dict, inertia: tuple) -> tuple:
+    """[plant] true_inertia as (3, 3) rows, kg m^2: [] (the design's inertia), 3 products of inertia
+    [Ixy, Ixz, Iyz] (the off-diagonal entries of the tensor) beside the diagonal `inertia`, or the
+    full 3x3 matrix; checked symmetric positive definite."""
+    value = p["true_inertia"]
+    if value == []:
+        return ()
+    if isinstance(value, list) and len(value) == 3 and all(isinstance(r, list) for r in value):
+        if not all(len(r) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+                   for r in value):
+            raise ConfigError(f"'plant.true_inertia' must be 3 rows of 3 numbers, got {value!r}")
+        J = np.array(value, dtype=float)
+    else:
+        xy, xz, yz = _vector(p, "true_inertia", "plant", 3)
+        J = np.diag(inertia) + np.array([[0.0, xy, xz], [xy, 0.0, yz], [xz, yz, 0.0]])
+    if not np.all(np.isfinite(J)) or not np.array_equal(J, J.T):
+        raise ConfigError(f"'plant.true_inertia' = {J.tolist()!r} must be finite and symmetric")
+    smallest = float(np.linalg.eigvalsh(J).min())
+    if smallest <= 0:
+        raise ConfigError(f"'plant.true_inertia' = {J.tolist()!r} must be positive definite (smallest "
+                          f"eigenvalue {smallest:.6g} <= 0)")
+    return tuple(map(tuple, J.tolist()))
+
+
+def _check_vehicle(plant: PlantConfig) -> None:
+    """The rotors make every force and moment (G invertible, well conditioned) and hover lies inside
+    the command range, else a ConfigError naming the key."""
+    keys = "'plant.rotor'" if plant.rotors else "'plant.k_F/k_M/arm'"
+    cond = condition(mixing_matrix(plant))
+    if not cond <= MAX_CONDITION:
+        raise ConfigError(f"{keys}: the rotors' mixing matrix G = [F; M_roll; M_pitch; M_yaw] is singular or "
+                          f"too ill-conditioned (condition number {cond:.3g} with its rows scaled, > "
+                          f"{MAX_CONDITION:.0e}): four rotors must make thrust, roll, pitch and yaw moments "
+                          "independently (not all on a line, not all spinning one way)")
+    us = hover_input(plant)
+    if not np.all((plant.u_min < us) & (us < plant.u_max)):
+        raise ConfigError(f"'plant.u_min/u_max' = [{plant.u_min}, {plant.u_max}] must contain the hover "
+                          f"command of every rotor ({', '.join(f'{u:.6g}' for u in us)}: m g over the rotors "
+                          "with no moment) strictly inside")
+
+
 def _build(tree: dict) -> Config:
     p = tree["plant"]
+    inertia = _vector(p, "inertia", "plant", 3)
+    if min(inertia) <= 0:
+        raise ConfigError("'plant.inertia' entries must be > 0")
+    tables = p["rotor"]
+    rotors = _rotor_tables(tables) if tables != [] else ()
+    shorthand = {k: None if rotors else _number(p, k, "plant", lo=0.0, lo_open=True) for k in SHORTHAND}
     plant = PlantConfig(
         mass=_number(p, "mass", "plant", lo=0.0, lo_open=True),
         gravity=_number(p, "gravity", "plant", lo=0.0, lo_open=True),
-        inertia=_vector(p, "inertia", "plant", 3),
-        k_F=_number(p, "k_F", "plant", lo=0.0, lo_open=True),
-        k_M=_number(p, "k_M", "plant", lo=0.0, lo_open=True),
-        arm=_number(p, "arm", "plant", lo=0.0, lo_open=True),
+        inertia=inertia,
+        **shorthand,
         u_min=_number(p, "u_min", "plant"),
         u_max=_number(p, "u_max", "plant"),
+        rotors=rotors,
+        true_inertia=_true_inertia(p, inertia),
         **_flown_plant(p),
     )
-    if min(plant.inertia) <= 0:
-        raise ConfigError("'plant.inertia' entries must be > 0")
-    hover = plant.mass * plant.gravity / (4 * plant.k_F)
-    if not plant.u_min < hover < plant.u_max:
-        raise ConfigError(f"'plant.u_min/u_max' = [{plant.u_min}, {plant.u_max}] must contain the "
-                          f"hover command {hover:.6g} strictly inside")
+    _check_vehicle(plant)
     d = tree["design"]
     Ts = _number(d, "Ts", "design", lo=0.0, hi=10.0, lo_open=True)
     if d["input_box"] not in ("handout", "lp"):
@@ -497,7 +588,7 @@ def config_path(name: str | Path) -> Path:
 
 def override(config: Config, overrides: dict) -> Config:
     """`config` with `overrides` (a dict tree, checked like a config file) on top."""
-    return _build(_merge(config.effective, overrides, ""))
+    return _build(_merge_user(config.effective, overrides))
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
@@ -516,9 +607,9 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         if isinstance(mjcf, str) and mjcf:
             # a user's MJCF sits beside the config that names it
             user["plant"]["mjcf"] = str((path.parent / mjcf).resolve())
-        tree = _merge(tree, user, "")
+        tree = _merge_user(tree, user)
     if overrides:
-        tree = _merge(tree, overrides, "")
+        tree = _merge_user(tree, overrides)
     return _build(tree)
 
 
@@ -531,6 +622,8 @@ def dump_toml(tree: dict, prefix: str = "") -> str:
             return "inf" if v == math.inf else "-inf" if v == -math.inf else repr(v)
         if isinstance(v, list):
             return "[" + ", ".join(fmt(x) for x in v) + "]"
+        if isinstance(v, dict):     # a table inside a list ([[plant.rotor]]): inline
+            return "{" + ", ".join(f"{k} = {fmt(x)}" for k, x in v.items()) + "}"
         if isinstance(v, str):
             return json.dumps(v)
         return str(v)

@@ -18,7 +18,7 @@ from .estimator import Estimator, kalman_filter, output_observer
 from .input_box import InputBox, input_box
 from .invariant_set import InvariantSetResult, NotFinitelyDetermined, max_invariant_set
 from .lqr import dlqr
-from .model import Subsystem, decompose, hover_input
+from .model import Subsystem, decompose, hover_input, split_rows
 from .mpc_qp import MpcQp, build_qp, round_sig
 from .osqp_setup import osqp_settings
 from .polytope import Polytope, box
@@ -54,6 +54,8 @@ class AxisDesign:
     ref_bound: float           # plausibility limit of the axis reference
     wraps: bool                # the output is an angle, compared modulo 2π (yaw)
     ref_index: int             # the axis' entry in the reference [px, py, pz, yaw]
+    split: np.ndarray          # (4,) the axis input in rotor deviations, v = split · (u − us): the
+                               # axis' row of the merge's inverse (codegen.model.split_rows)
     degraded: ActiveSetQp | None = None    # the active-set QP with config [degraded]'s angle bound
                                            # (x, y: the same rows and matrices, other el / eu); None: off
     degraded_level: int = 0    # the estimator's gain level (Estimator.update) from which it solves
@@ -72,17 +74,11 @@ class AxisDesign:
         """(4,) rotor pattern T: u = us + T v."""
         return self.sub.T
 
-    @property
-    def split(self) -> np.ndarray:
-        """(4,) the axis input in rotor deviations, v = split · (u − us) (the patterns are
-        orthogonal, so this inverts the merge)."""
-        return self.sub.T / float(self.sub.T @ self.sub.T)
-
 
 @dataclass(frozen=True, eq=False)
 class Design:
     config: Config
-    us: float                  # hover rotor command
+    us: np.ndarray             # (4,) hover rotor commands
     box: InputBox
     axes: dict                 # axis -> AxisDesign
     delay_steps: int           # samples between computing a command and the rotors receiving it
@@ -171,7 +167,7 @@ def _lqr(sub: Subsystem, Q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarra
     return K, P, radius
 
 
-def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
+def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarray) -> AxisDesign:
     ac = config.axes[sub.name]
     digits = config.round_digits
     est = _estimator(config, sub)
@@ -226,7 +222,7 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float) -> AxisDesign:
     return AxisDesign(sub.name, sub, ac.N, ac.max_iter, step, Q, ac.R, K, P, lo, hi, smin, smax, margin, est,
                       d_max, tightening, Xf, tmap, qp, osqp_settings(config, sub.name), nominal,
                       bounds, ref_bound, wraps=sub.states[sub.output] == "yaw", ref_index=AXES.index(sub.name),
-                      degraded=degraded, degraded_qp=wide_qp,
+                      split=split, degraded=degraded, degraded_qp=wide_qp,
                       degraded_level=est.rate_levels + config.degraded.noise_level if degraded else 0,
                       degraded_hold=est.rate_levels + config.degraded.hold_level if degraded else 0)
 
@@ -235,7 +231,8 @@ def design(config: Config) -> Design:
     """Run the full offline design for `config`."""
     subs = decompose(config.plant, config.Ts)
     ib = input_box(config)
-    axes = {a: _axis(config, subs[a], float(ib.lo[a]), float(ib.hi[a])) for a in AXES}
+    S = split_rows(np.array([subs[a].T for a in AXES]))
+    axes = {a: _axis(config, subs[a], float(ib.lo[a]), float(ib.hi[a]), S[i]) for i, a in enumerate(AXES)}
     return Design(config, hover_input(config.plant), ib, axes, config.delay_steps)
 
 
@@ -277,7 +274,7 @@ def to_json(d: Design) -> dict:
     return {
         "config_hash": d.config.hash,
         "Ts": d.config.Ts,
-        "hover_input": d.us,
+        "hover_input": _list(d.us),
         "input_box": {"source": d.box.source, "lo": {k: float(v) for k, v in d.box.lo.items()},
                       "hi": {k: float(v) for k, v in d.box.hi.items()},
                       "rotor_min": d.box.rotor_min, "rotor_max": d.box.rotor_max},

@@ -33,7 +33,7 @@ from .design import Design, design
 from .emit_nmpc import write_nmpc_tree
 from .emit_qp import write_qp
 from .estimator import GYRO_ALONE
-from .model import IDX
+from .model import IDX, common_hover
 from .mpc_qp import round_sig
 from .nmpc_problem import nmpc_problem
 from .osqp_setup import OSQP_STATUS, make_solver
@@ -123,7 +123,7 @@ def render_context(d: Design, real: str) -> dict:
         inf=c_number(OSQP_INFTY, real), pi=c_number(math.pi, real),
         max_nx=max(a["n"] for a in axes), max_nt=max(a["nt"] for a in axes), gyro_alone=GYRO_ALONE,
         max_nz=max(a["nz"] for a in axes), max_nc=max(a["nc"] for a in axes),
-        us_hover=c_number(d.us, real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
+        us_hover=c_number(common_hover(cfg.plant), real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
         fallback_max_error=c_number(cfg.limits.fallback_max_error, real),
         input_box_slack=c_number(st.INPUT_BOX_SLACK, real),
         patterns=[_numbers(row, real) for row in d.patterns],

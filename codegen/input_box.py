@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from .config import AXES, Config, ConfigError
-from .model import SUBSYSTEMS, hover_input
+from .model import hover_input, patterns
 
 
 @dataclass(frozen=True)
@@ -25,14 +25,16 @@ class InputBox:
     rotor_max: float     # largest rotor command over the box's corners
 
 
-def _patterns() -> np.ndarray:
-    """T (4 rotors, 4 axes): column a is the rotor pattern of axis a."""
-    return np.array([SUBSYSTEMS[a]["T"] for a in AXES]).T
+def _patterns(p) -> np.ndarray:
+    """T (4 rotors, 4 axes): column a is the rotor pattern of axis a of the vehicle of [plant] p."""
+    T = patterns(p)
+    return np.array([T[a] for a in AXES]).T
 
 
-def rotor_range(us: float, lo: dict, hi: dict) -> tuple[float, float]:
-    """(min, max) rotor command over all corners of the box [lo, hi] (exact: u is affine in v)."""
-    T = _patterns()
+def rotor_range(p, lo: dict, hi: dict) -> tuple[float, float]:
+    """(min, max) rotor command over all corners of the box [lo, hi] (exact: u is affine in v), of
+    the vehicle of [plant] p (its hover and patterns)."""
+    us, T = hover_input(p), _patterns(p)
     corners = np.array(list(itertools.product(*[(lo[a], hi[a]) for a in AXES])))
     u = us + corners @ T.T
     return float(u.min()), float(u.max())
@@ -45,8 +47,7 @@ def lp_box(config: Config) -> tuple[dict, dict]:
     (a, z_hi), one pair of inequalities per corner and rotor.
     """
     p = config.plant
-    us = hover_input(p)
-    T = _patterns()
+    us, T = hover_input(p), _patterns(p)
     yaw_lo, yaw_hi = config.axes["yaw"].input_lo, config.axes["yaw"].input_hi
     z_lo = config.axes["z"].input_lo
     rows, rhs = [], []
@@ -54,7 +55,7 @@ def lp_box(config: Config) -> tuple[dict, dict]:
         for r in range(4):
             # rotor r = us + T[r,x] sx a + T[r,y] sy a + T[r,z] (z_hi or z_lo) + T[r,yaw] yaw
             coef = np.array([T[r, 0] * sx + T[r, 1] * sy, T[r, 2] if z_is_hi else 0.0])
-            const = us + (0.0 if z_is_hi else T[r, 2] * z_lo) + T[r, 3] * yaw
+            const = us[r] + (0.0 if z_is_hi else T[r, 2] * z_lo) + T[r, 3] * yaw
             rows += [coef, -coef]
             rhs += [p.u_max - const, const - p.u_min]
     A_ub, b_ub = np.array(rows), np.array(rhs)
@@ -80,5 +81,5 @@ def input_box(config: Config) -> InputBox:
     else:
         lo = {a: config.axes[a].input_lo for a in AXES}
         hi = {a: config.axes[a].input_hi for a in AXES}
-    rmin, rmax = rotor_range(hover_input(config.plant), lo, hi)
+    rmin, rmax = rotor_range(config.plant, lo, hi)
     return InputBox(lo, hi, config.input_box, rmin, rmax)

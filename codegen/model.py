@@ -2,7 +2,8 @@
 
 State x = [wx wy wz, roll pitch yaw, vx vy vz, px py pz] (rad/s, rad, m/s, m); input u = the four
 rotor commands. Dynamics of SPEC §1: w' = I^-1(-w x Iw + M), theta' = W(theta) w, v' = (-m g e_z +
-F R e_z)/m, p' = v, with [F; M] = G u. Two models (VEHICLE_MODELS) differ in R and W only:
+F R e_z)/m, p' = v, with [F; M] = G u of the vehicle's rotors (codegen.vehicle; the plants fly the
+body of [plant] true_inertia, body_inertia). Two models (VEHICLE_MODELS) differ in R and W only:
 
 - "seed", SPEC §1's course model and the design's: R = Rx(roll) Ry(pitch) Rz(yaw), so yaw never
   turns the thrust, and W = I (theta' = w).
@@ -19,19 +20,21 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .config import PlantConfig
+from .config import ConfigError, PlantConfig
+from .vehicle import hover_input, mixing_matrix, patterns
 
 STATE_NAMES = ("wx", "wy", "wz", "roll", "pitch", "yaw", "vx", "vy", "vz", "px", "py", "pz")
 IDX = {name: i for i, name in enumerate(STATE_NAMES)}
 VEHICLE_MODELS = ("seed", "rigid")
 
-# Subsystems of SPEC §2: state indices into x (in subsystem order), rotor pattern T, output index.
-# velocity: the state whose integral the output is (vx for px, wz for yaw).
+# Subsystems of SPEC §2: state indices into x (in subsystem order), output index (the rotor
+# pattern of each is the vehicle's, codegen.vehicle.patterns). velocity: the state whose integral
+# the output is (vx for px, wz for yaw).
 SUBSYSTEMS = {
-    "x": dict(states=("wy", "pitch", "vx", "px"), T=(-1.0, 0.0, 1.0, 0.0), output="px", velocity="vx"),
-    "y": dict(states=("wx", "roll", "vy", "py"), T=(0.0, 1.0, 0.0, -1.0), output="py", velocity="vy"),
-    "z": dict(states=("vz", "pz"), T=(1.0, 1.0, 1.0, 1.0), output="pz", velocity="vz"),
-    "yaw": dict(states=("wz", "yaw"), T=(-1.0, 1.0, -1.0, 1.0), output="yaw", velocity="wz"),
+    "x": dict(states=("wy", "pitch", "vx", "px"), output="px", velocity="vx"),
+    "y": dict(states=("wx", "roll", "vy", "py"), output="py", velocity="vy"),
+    "z": dict(states=("vz", "pz"), output="pz", velocity="vz"),
+    "yaw": dict(states=("wz", "yaw"), output="yaw", velocity="wz"),
 }
 
 
@@ -40,25 +43,10 @@ def wrap_angle(a):
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
-def rotors(p: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The vehicle's rotors, SPEC §1's plus frame: positions (4, 2), m, (x forward, y left) from the
-    centre of mass in the body frame, at (L, 0), (0, L), (-L, 0), (0, -L); and spins (4,): +1 for a
-    rotor turning clockwise seen from above (its drag torque +k_M u about body z), -1 counter-clockwise."""
-    L = p.arm
-    return np.array([[L, 0.0], [0.0, L], [-L, 0.0], [0.0, -L]]), np.array([1.0, -1.0, 1.0, -1.0])
-
-
-def mixing_matrix(p: PlantConfig) -> np.ndarray:
-    """G (4, 4): [F; Mroll; Mpitch; Myaw] = G u, of the rotors (SPEC §1): F = Σ k_F u_i,
-    M_roll = Σ y_i k_F u_i, M_pitch = -Σ x_i k_F u_i, M_yaw = Σ ±k_M u_i."""
-    pos, spin = rotors(p)
-    G = np.array([np.full(4, p.k_F), pos[:, 1] * p.k_F, -pos[:, 0] * p.k_F, spin * p.k_M])
-    return G + 0.0      # + 0.0: the rotors on an axis give 0, not -0
-
-
-def hover_input(p: PlantConfig) -> float:
-    """Rotor command at hover, m g / (4 kF) (same on every rotor)."""
-    return p.mass * p.gravity / (4.0 * p.k_F)
+def body_inertia(p: PlantConfig) -> np.ndarray:
+    """The inertia (3, 3), kg m^2, of the body the plants fly: [plant] true_inertia, else the
+    design's diagonal inertia."""
+    return np.array(p.true_inertia) if p.true_inertia else np.diag(p.inertia)
 
 
 def _unknown(model: str) -> ValueError:
@@ -128,20 +116,29 @@ def dynamics_casadi(p: PlantConfig, model: str = "seed") -> ca.Function:
 
 
 def dynamics_numpy(p: PlantConfig, model: str = "seed"):
-    """Fast numpy twin of dynamics_casadi: returns f(x (12,), u (4,)) -> xdot (12,)."""
+    """Fast numpy twin of dynamics_casadi, of the body the plants fly (body_inertia: [plant]
+    true_inertia, else the design's): returns f(x (12,), u (4,)) -> xdot (12,)."""
     if model not in VEHICLE_MODELS:
         raise _unknown(model)
     G = mixing_matrix(p)
-    Ix, Iy, Iz = p.inertia
-    I = np.array(p.inertia, dtype=float)
+    J = body_inertia(p)
+    diagonal = not np.any(J - np.diag(np.diag(J)))
+    Jinv = np.linalg.inv(J)
+    I = np.diag(J)
+    Ix, Iy, Iz = I
     m, g = p.mass, p.gravity
 
     def f(x: np.ndarray, u: np.ndarray) -> np.ndarray:
         FM = G @ u
         wx, wy, wz = x[0], x[1], x[2]
         # w x Iw written out: np.cross costs 15x more than the whole rest of f
-        gyro = np.array([wy * wz * (Iz - Iy), wz * wx * (Ix - Iz), wx * wy * (Iy - Ix)])
-        wdot = (FM[1:4] - gyro) / I
+        if diagonal:    # the design's body (and 2x faster): (M - w x Iw) / I
+            gyro = np.array([wy * wz * (Iz - Iy), wz * wx * (Ix - Iz), wx * wy * (Iy - Ix)])
+            wdot = (FM[1:4] - gyro) / I
+        else:
+            h = J @ x[0:3]
+            gyro = np.array([wy * h[2] - wz * h[1], wz * h[0] - wx * h[2], wx * h[1] - wy * h[0]])
+            wdot = Jinv @ (FM[1:4] - gyro)
         vdot = FM[0] / m * np.array(thrust_axis(x[3], x[4], x[5], model))
         vdot[2] -= g
         return np.concatenate((wdot, euler_rates(x[0:3], x[3], x[4], model), vdot, x[6:9]))
@@ -150,8 +147,8 @@ def dynamics_numpy(p: PlantConfig, model: str = "seed"):
 
 
 def trim(p: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Hover trim (xs (12,), us (4,)): at rest at the origin, every rotor at m g / (4 kF)."""
-    return np.zeros(12), np.full(4, hover_input(p))
+    """Hover trim (xs (12,), us (4,)): at rest at the origin, the rotors at hover_input."""
+    return np.zeros(12), hover_input(p)
 
 
 def linearize(p: PlantConfig, xs: np.ndarray, us: np.ndarray, model: str = "seed") -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +177,7 @@ class Subsystem:
     name: str
     states: tuple          # names of the subsystem states, in order
     index: tuple           # their indices in the 12-state vector
-    T: np.ndarray          # (4,) rotor pattern
+    T: np.ndarray          # (4,) rotor pattern (codegen.vehicle.patterns)
     A: np.ndarray          # (n, n) discrete
     B: np.ndarray          # (n, 1) discrete
     C: np.ndarray          # (1, n) output row
@@ -201,10 +198,11 @@ def decompose(p: PlantConfig, Ts: float) -> dict:
     covered = []
     for name, spec in SUBSYSTEMS.items():
         idx = tuple(IDX[s] for s in spec["states"])
-        T = np.array(spec["T"])
+        T = patterns(p)[name]
         Bc_i = Bc @ T[:, None]                      # continuous effect of the pattern on all states
         others = [i for i in range(12) if i not in idx]
-        if np.abs(Bc_i[others]).max() > 1e-12 or np.abs(Ac[np.ix_(others, idx)]).max() > 1e-12:
+        # the pattern's force or moment on another axis: its rounding's (codegen.vehicle), relative
+        if np.abs(Bc_i[others]).max() > 1e-10 * np.abs(Bc_i).max() or np.abs(Ac[np.ix_(others, idx)]).max() > 1e-12:
             raise ValueError(f"subsystem {name} does not decouple at hover")
         Aci, Bci = Ac[np.ix_(idx, idx)], Bc_i[list(idx)]
         A, B = c2d(Aci, Bci, Ts)
@@ -217,16 +215,33 @@ def decompose(p: PlantConfig, Ts: float) -> dict:
     return out
 
 
+def common_hover(p: PlantConfig) -> float:
+    """The one hover command of every rotor (the generated C's US_HOVER, the NMPC's): a vehicle
+    whose hover differs per rotor (an asymmetric layout) designs, but its C is not emitted yet."""
+    us = hover_input(p)
+    if np.any(us != us[0]):
+        raise ConfigError(f"'plant.rotor': the hover command differs per rotor ({', '.join(f'{u:.6g}' for u in us)}); "
+                          "the generated C takes one hover command for every rotor: use a layout whose hover "
+                          "is the same on every rotor (symmetric about the centre of mass, equal k_F)")
+    return float(us[0])
+
+
 def merge(p: PlantConfig, v: dict) -> np.ndarray:
     """Rotor commands u = us + sum_i T_i v_i (4,), unclipped, from subsystem inputs v[name]."""
-    u = np.full(4, hover_input(p))
-    for name, spec in SUBSYSTEMS.items():
-        u += np.array(spec["T"]) * v[name]
-    return u
+    T = patterns(p)
+    return hover_input(p) + sum(T[name] * v[name] for name in SUBSYSTEMS)
 
 
 def split(p: PlantConfig, u: np.ndarray) -> dict:
-    """Inverse of merge: the subsystem inputs v[name] that produce rotor commands u (patterns are orthogonal)."""
-    du = np.asarray(u, dtype=float) - hover_input(p)
-    return {name: float(np.dot(spec["T"], du) / np.dot(spec["T"], spec["T"]))
-            for name, spec in SUBSYSTEMS.items()}
+    """Inverse of merge: the subsystem inputs v[name] that produce rotor commands u (4,)."""
+    T = patterns(p)
+    S = split_rows(np.array([T[name] for name in SUBSYSTEMS]))
+    v = S @ (np.asarray(u, dtype=float) - hover_input(p))
+    return {name: float(v[i]) for i, name in enumerate(SUBSYSTEMS)}
+
+
+def split_rows(P: np.ndarray) -> np.ndarray:
+    """S (4 axes, 4 rotors) with v = S (u - us), the inverse of the merge u - us = P^T v, P the
+    patterns (4 axes, 4 rotors): S = (P P^T)^-1 P. For orthogonal patterns (the plus frame's) P P^T
+    is diagonal and S is T_a / (T_a . T_a) exactly."""
+    return np.linalg.solve(P @ P.T, P)

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .config import Config, LimitsConfig, NmpcConfig, PlantConfig
-from .model import IDX, STATE_NAMES, dynamics_casadi, hover_input, wrap_angle
+from .model import IDX, STATE_NAMES, common_hover, dynamics_casadi, wrap_angle
 
 NX, NU = len(STATE_NAMES), 4
 NP = NX + 4                      # parameters: x_0 and the reference [px, py, pz, yaw]
@@ -80,7 +80,7 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
         raise ValueError(f"NMPC horizon N = {N}: need N >= 2 (one state variable at least)")
     p = config.plant
     return NmpcProblem(plant=p, limits=config.limits, N=N, h=nm.h, Ts=config.Ts,
-                       Q=np.full(NX, nm.Q), R=np.full(NU, nm.R), us=hover_input(p),
+                       Q=np.full(NX, nm.Q), R=np.full(NU, nm.R), us=common_hover(p),
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
                        soft_limit=nm.soft_angle_limit,
                        max_position_error=nm.max_position_error,

@@ -71,6 +71,6 @@ def test_lp_box():
     assert b.hi["x"] == pytest.approx(0.3007, abs=1e-4) and b.lo["y"] == pytest.approx(-0.3007, abs=1e-4)
     assert b.lo["z"] == -0.2 and b.hi["z"] == pytest.approx(0.2986, abs=1e-4)
     assert (b.lo["yaw"], b.hi["yaw"]) == (-0.2, 0.2)
-    lo, hi = rotor_range(hover_input(c.plant), b.lo, b.hi)
+    lo, hi = rotor_range(c.plant, b.lo, b.hi)
     assert lo >= -1e-12 and hi <= 1.5 + 1e-12
     assert max(hi - 1.5, -lo) > -1e-9     # and it is the largest: some rotor touches a limit

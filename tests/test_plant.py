@@ -200,19 +200,18 @@ def test_motor_lag_is_a_first_order_step_response():
     p = rigid(motor_time_constant_s=tau)
     plant = Plant(p, Ts)
     assert plant.state_size == 16
-    xs = _fly(plant, np.zeros(12), np.full(4, hover_input(p) + du), 40)
+    xs = _fly(plant, np.zeros(12), hover_input(p) + du, 40)
     t = Ts * np.arange(41)
     decay = np.exp(-t / tau)
-    np.testing.assert_allclose(xs[:, 12:], np.tile(hover_input(p) + du * (1 - decay)[:, None], 4), rtol=0,
-                               atol=1e-14)
+    np.testing.assert_allclose(xs[:, 12:], hover_input(p) + du * (1 - decay)[:, None], rtol=0, atol=1e-14)
     # one time constant in: 1 - 1/e of the step
-    assert (xs[5, 12] - hover_input(p)) / du == pytest.approx(1 - np.exp(-1), abs=1e-12)
+    assert (xs[5, 12] - hover_input(p)[0]) / du == pytest.approx(1 - np.exp(-1), abs=1e-12)
     c = 4 * p.k_F * du / p.mass
     np.testing.assert_allclose(xs[:, IDX["vz"]], c * (t - tau * (1 - decay)), rtol=0, atol=1e-12)
     np.testing.assert_allclose(xs[:, IDX["pz"]], c * (t ** 2 / 2 - tau * t + tau ** 2 * (1 - decay)), rtol=0,
                                atol=1e-12)
     # without the lag the thrust is there at once: ahead by c tau at the end
-    instant = _fly(Plant(rigid(), Ts), np.zeros(12), np.full(4, hover_input(p) + du), 40)
+    instant = _fly(Plant(rigid(), Ts), np.zeros(12), hover_input(p) + du, 40)
     assert instant[-1, IDX["vz"]] - xs[-1, IDX["vz"]] == pytest.approx(c * tau * (1 - decay[-1]), abs=1e-12)
 
 

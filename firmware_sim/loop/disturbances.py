@@ -19,13 +19,17 @@ class Mismatch:
     """The flown plant as factors on the design's plant parameters; all ones (and no delay) is the
     design model itself."""
     mass: float = 1.0                           # factor on the mass
-    inertia: tuple = (1.0, 1.0, 1.0)            # factors on Ixx, Iyy, Izz
+    inertia: tuple = (1.0, 1.0, 1.0)            # factors on Ixx, Iyy, Izz (a true_inertia's products: on
+                                                # their square roots, Ixy by sqrt(f_x f_y), ...)
     rotor_gain: tuple = (1.0, 1.0, 1.0, 1.0)    # factor on each rotor's thrust and moment
     delay_steps: int = 0                        # the command of t_k reaches the rotors at t_{k+delay_steps}
 
     def flown(self, p: PlantConfig) -> PlantConfig:
-        """The plant parameters actually flown: mass and inertia scaled (rotor gains act on the input)."""
-        return dataclasses.replace(p, mass=p.mass * self.mass,
+        """The plant parameters actually flown: mass and inertia scaled (rotor gains act on the input);
+        a true_inertia J becomes S J S, S = diag(sqrt(factors)), which stays positive definite."""
+        s = np.sqrt(np.array(self.inertia, dtype=float))
+        true = tuple(map(tuple, (np.array(p.true_inertia) * np.outer(s, s)).tolist())) if p.true_inertia else ()
+        return dataclasses.replace(p, mass=p.mass * self.mass, true_inertia=true,
                                    inertia=tuple(i * f for i, f in zip(p.inertia, self.inertia)))
 
 

@@ -2,10 +2,12 @@
 
 The MJCF is generated from [plant] (mjcf_for) or is the user's own file ([plant] mjcf, with the
 actuators of rotors 1..4 named by [plant] mjcf_actuators). The generated one: one free body with the
-mass and the diagonal inertia at its origin, a site per rotor at its position (codegen.model.rotors),
-each rotor a site actuator whose force k_F u acts along body z at the site and whose torque ±k_M u
-acts about body z (gear = [0, 0, k_F, 0, 0, ±k_M]), so the thrust turns with the body within a
-step; with motor_time_constant_s > 0 each actuator is a first-order filter of its command (its
+mass and the inertia of the true body at its origin (codegen.model.body_inertia: [plant]
+true_inertia, products of inertia included, else the diagonal inertia), a site per rotor at its
+position (codegen.vehicle.rotors: [[plant.rotor]] or the plus-frame shorthand), each rotor a site
+actuator whose force k_F,i u acts along body z at the site and whose torque ±k_M,i u acts about
+body z (gear = [0, 0, k_F,i, 0, 0, ±k_M,i], + for a cw rotor), so the thrust turns with the body
+within a step; with motor_time_constant_s > 0 each actuator is a first-order filter of its command (its
 activation is the rotor output). Gravity along -z, RK4, no contacts, no aerodynamics.
 
 The state, in the project's 12-state order [wx wy wz, roll pitch yaw, vx vy vz, px py pz] and then
@@ -19,7 +21,8 @@ Each control sample sets MuJoCo's state from x, holds the commands (bias added, 
 data.ctrl, and takes Ts / timestep steps (the model's timestep shrunk to divide Ts); the rotor
 gains scale the rotor actuators' gear (thrust and moment, after any lag), a gust is a world-frame
 force at the centre of mass (data.xfrc_applied), both evaluated at each step's midpoint. Mass and
-inertia mismatch scale the free body's mass and principal moments. If MuJoCo finds the state
+inertia mismatch make the generated body that of Mismatch.flown (as the Python plants fly it); a
+user's file has its body's mass and principal moments scaled. If MuJoCo finds the state
 unusable (it would reset the simulation), the state becomes NaN, as a diverging ODE would.
 """
 from __future__ import annotations
@@ -31,7 +34,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from quadmpc.codegen.config import ConfigError, PlantConfig
-from quadmpc.codegen.model import euler_angles, rotation, rotors, wrap_angle
+from quadmpc.codegen.model import body_inertia, euler_angles, rotation, wrap_angle
+from quadmpc.codegen.vehicle import rotors
 from quadmpc.firmware_sim.loop.disturbances import Mismatch, gust_force, rotor_gain
 from quadmpc.firmware_sim.loop.plant import applied_input, check_state, initial_state
 
@@ -57,13 +61,17 @@ def mjcf_for(p: PlantConfig) -> str:
     def num(*values) -> str:
         return " ".join(repr(float(v)) for v in values)     # every digit: the model is the config's
 
-    pos, spin = rotors(p)
     tau = p.motor_time_constant_s
     lag = f' dyntype="filter" dynprm="{num(tau)}"' if tau > 0 else ""
-    sites = "\n".join(f'      <site name="rotor{i + 1}" pos="{num(x, y, 0)}"/>' for i, (x, y) in enumerate(pos))
+    rs = rotors(p)
+    sites = "\n".join(f'      <site name="rotor{i + 1}" pos="{num(*r.position, 0)}"/>' for i, r in enumerate(rs))
     actuators = "\n".join(f'    <general name="{name}" site="rotor{i + 1}" '
-                          f'gear="{num(0, 0, p.k_F, 0, 0, s * p.k_M)}"{lag}/>'
-                          for i, (name, s) in enumerate(zip(p.mjcf_actuators, spin)))
+                          f'gear="{num(0, 0, r.k_F, 0, 0, r.spin * r.k_M)}"{lag}/>'
+                          for i, (name, r) in enumerate(zip(p.mjcf_actuators, rs)))
+    J = body_inertia(p)
+    # MuJoCo's fullinertia order: Ixx Iyy Izz Ixy Ixz Iyz
+    inertia = (f'fullinertia="{num(*np.diag(J), J[0, 1], J[0, 2], J[1, 2])}"' if p.true_inertia
+               else f'diaginertia="{num(*p.inertia)}"')
     return f"""<mujoco model="quadmpc">
   <option timestep="{num(TIMESTEP)}" gravity="{num(0, 0, -p.gravity)}" integrator="RK4">
     <flag contact="disable"/>
@@ -71,7 +79,7 @@ def mjcf_for(p: PlantConfig) -> str:
   <worldbody>
     <body name="vehicle">
       <freejoint name="vehicle"/>
-      <inertial pos="0 0 0" mass="{num(p.mass)}" diaginertia="{num(*p.inertia)}"/>
+      <inertial pos="0 0 0" mass="{num(p.mass)}" {inertia}/>
 {sites}
     </body>
   </worldbody>
@@ -128,7 +136,8 @@ class MujocoPlant:
         self.mismatch = mismatch
         self.gusts = tuple(gusts)
         self.rotor_faults = tuple(rotor_faults)
-        m = self.model = load_model(config)
+        # the generated body is the flown one; a user's is scaled below, once its body is known
+        m = self.model = load_model(config if config.mjcf else mismatch.flown(config))
         free = np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
         if len(free) != 1 or m.nq != 7 or m.nv != 6:
             raise ConfigError(f"'plant.mjcf' {config.mjcf or '(generated)'}: the vehicle must be one free body and "
@@ -142,8 +151,9 @@ class MujocoPlant:
                 raise ConfigError(f"'plant.mjcf_actuators': no actuator {name!r} in "
                                   f"{config.mjcf or 'the generated MJCF'} (it has {have})")
             self._rotors.append(i)
-        m.body_mass[self._body] *= mismatch.mass
-        m.body_inertia[self._body] *= np.asarray(mismatch.inertia)
+        if config.mjcf:
+            m.body_mass[self._body] *= mismatch.mass
+            m.body_inertia[self._body] *= np.asarray(mismatch.inertia)
         self.substeps = max(1, math.ceil(self.Ts / m.opt.timestep - 1e-9))
         m.opt.timestep = self.Ts / self.substeps
         self.data = mujoco.MjData(m)

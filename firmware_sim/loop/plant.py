@@ -5,8 +5,9 @@ Between two control samples the rotor commands are held constant and the vehicle
 RK4 (SPEC §1 asks for >= 20 substeps). The plant, not the controller, adds the rotor bias of the
 disturbance scenarios and clips every rotor to its limits, in that order.
 
-The flown plant may differ from the design's (quadmpc.firmware_sim.loop.disturbances): mass and
-inertia scaled by the mismatch factors, each rotor's thrust and moment scaled by its gain (mismatch
+The flown plant may differ from the design's: its body's inertia is [plant] true_inertia where given
+(codegen.model.body_inertia), each rotor's thrust acts at its position ([[plant.rotor]], G), and
+(quadmpc.firmware_sim.loop.disturbances) mass and inertia are scaled by the mismatch factors, each rotor's thrust and moment scaled by its gain (mismatch
 times the efficiency of its faults), and the gusts' world-frame force added. Gains and gusts are
 evaluated at each substep's midpoint time. And what the design leaves out ([plant]):
 
@@ -37,11 +38,13 @@ def applied_input(config: PlantConfig, u_cmd: np.ndarray, rotor_bias: float) -> 
 
 def initial_state(config: PlantConfig, x0: np.ndarray, extra: int) -> np.ndarray:
     """A plant's state (12 + extra,) at the vehicle state x0 (12,): its `extra` rotor states (motor
-    outputs) at the hover command, as a vehicle hovering before the run has them."""
+    outputs, 0 or one per rotor) at the hover commands, as a vehicle hovering before the run has them."""
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (12,):
         raise ValueError(f"x0 must be the 12-state, got shape {x0.shape}")
-    return np.concatenate((x0, np.full(extra, hover_input(config))))
+    if extra not in (0, 4):
+        raise ValueError(f"a plant carries no rotor states or one per rotor (4), not {extra}")
+    return np.concatenate((x0, hover_input(config)[:extra]))
 
 
 def check_state(x: np.ndarray, size: int) -> np.ndarray:

@@ -62,7 +62,7 @@ def run_scenario(scenario: Scenario, controller: Controller, plant_config: Plant
     plant = make_plant(plant_config, Ts, rotor_bias=scenario.rotor_bias, mismatch=scenario.mismatch,
                        gusts=scenario.gusts, rotor_faults=scenario.rotor_faults)
     delay = scenario.mismatch.delay_steps
-    hover = np.full(4, hover_input(plant_config))
+    hover = hover_input(plant_config)
     t = np.arange(K) * Ts
     meas_error = measurement_error(scenario.noise, scenario.glitches, Ts, K)
     perfect = scenario.noise is None and not scenario.glitches    # the true state, to the bit

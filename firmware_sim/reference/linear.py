@@ -81,10 +81,10 @@ def fallback(design: Design, ax: AxisDesign, xa: np.ndarray, xs: np.ndarray, us:
     return min(max(v, ax.input_lo), ax.input_hi)
 
 
-def merge_and_clip(patterns: np.ndarray, us_hover: float, v: np.ndarray, u_min: float,
+def merge_and_clip(patterns: np.ndarray, us_hover: np.ndarray, v: np.ndarray, u_min: float,
                    u_max: float) -> np.ndarray:
-    """Rotor commands from v (4,) in axis order with the rotor patterns (4 axes, 4 rotors); yaw is
-    scaled back first, then every rotor clipped."""
+    """Rotor commands from v (4,) in axis order with the rotor patterns (4 axes, 4 rotors) about the
+    hover commands us_hover (4,); yaw is scaled back first, then every rotor clipped."""
     base = us_hover + patterns[:3].T @ v[:3]
     yaw = patterns[3] * v[3]
     scale = 1.0
