@@ -45,7 +45,8 @@ NMPC_SOLVERS = {"rti": ({}, None)}
 #     on from its working set the next step;
 #   NMPC 12 ADMM iterations, rho updated once after 4: steps near the last plan solve, the others
 #     fall back to the plan, then (N steps on) to hover;
-#   reinit_after 1: an estimator restarts on the second glitch in a row (fuzz_linear.c's budget).
+#   reinit_after 1: an estimator restarts on the second glitch in a row, within fuzz_linear.c's
+#     budget of solves.
 CAPS = {"axes": {a: {"N": 4, "max_iter": 2} for a in AXES},
         "active_set": {"max_iter": {a: 4 for a in AXES}},
         "nmpc": {"N": 4, "qp_max_iter": 12, "qp_rho_check": 4, "qp_rho_updates": 1},
