@@ -116,7 +116,7 @@ C_MUTANTS = (
            "start_at_rest = at_rest;", "start_at_rest = 1;",
            tests=("tests/test_rate_adaptation.py", "tests/test_nmpc_sil.py")),
     Mutant("estimator: started from bad input", C,
-           "glitch = estimate(a, xa, good);", "glitch = estimate(a, xa, 1);"),
+           "glitch = estimate(a, xa, good[a]);", "glitch = estimate(a, xa, 1);"),
     Mutant("estimator: not fed the applied input", C,
            "applied += ax->split[r] * (u[r] - US_HOVER);", "applied += 0;"),
     Mutant("estimator: not started at zero disturbance", C,
