@@ -228,11 +228,12 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
     return manifest
 
 
-def _previous_manifest(path: Path) -> bytes | None:
-    """The bytes of a previous manifest, if there is one that parses as a manifest."""
+def _previous_manifest(path: Path) -> tuple[bytes, dict] | None:
+    """(its bytes, its contents) of a previous manifest, if there is one that parses as a manifest."""
     try:
         data = path.read_bytes()
-        return data if isinstance(json.loads(data).get("files"), dict) else None
+        manifest = json.loads(data)
+        return (data, manifest) if isinstance(manifest.get("files"), dict) else None
     except (OSError, ValueError, AttributeError):
         return None
 
@@ -248,9 +249,9 @@ def generate(config: Config, out: str | Path, real: str = "float", with_nmpc: bo
 
     def write(folder: Path) -> dict:
         manifest = write_tree(d, folder, real, with_nmpc)
-        if pin is not None and still_pins(json.loads(pin), manifest, folder):
-            (folder / "manifest.json").write_bytes(pin)
-            return json.loads(pin)
+        if pin is not None and still_pins(pin[1], manifest, folder):
+            (folder / "manifest.json").write_bytes(pin[0])
+            return pin[1]
         return manifest
 
     return replace_atomically(out, write)

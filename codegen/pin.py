@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .output import file_hashes
 
-RTOL = 1e-9      # relative; 60x below float's resolution: a float build compiles the same constants
+RTOL = 1e-9      # relative; 60x below float's resolution (6e-8): at most a float's last bit moves
 ATOL = 1e-12     # absolute, for values near zero; the smallest design value in the C is 1e-6
 # A C, JSON or Makefile number literal (integer, decimal or exponent form; its float suffix, which is
 # text), not part of a name or of a hex literal.
