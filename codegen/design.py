@@ -74,6 +74,17 @@ class AxisDesign:
         """(4,) rotor pattern T: u = us + T v."""
         return self.sub.T
 
+    def planned_outputs(self, x0: np.ndarray, xs: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """(N-1,) the output at x_1..x_{N-1} of the plan z (the QP's solution) from x0 to the target
+        xs, by the model: dx+ = A dx + B (K dx + c)."""
+        A, B, K = self.sub.A, self.sub.B[:, 0], self.K[0]
+        dx = np.asarray(x0, dtype=float) - xs
+        out = np.empty(self.qp.N - 1)
+        for k in range(self.qp.N - 1):
+            dx = A @ dx + B * (K @ dx + z[k])
+            out[k] = dx[self.sub.output] + xs[self.sub.output]
+        return out
+
 
 @dataclass(frozen=True, eq=False)
 class Design:
@@ -84,9 +95,33 @@ class Design:
     delay_steps: int           # samples between computing a command and the rotors receiving it
 
     @property
+    def decoupling(self) -> tuple[float, float]:
+        """(cx, cy): the x and y inputs that cancel the body's turning, v_x += cx wz wx and v_y += cy wz
+        wy (wz the yaw rate, wx wy the body rates about x and y, rad/s).
+
+        Yawing at wz, a rigid body's rates about x and y turn in its own frame (Euler's equations:
+        wx' = (Iyy - Izz) / Ixx wy wz, wy' = (Izz - Ixx) / Iyy wx wz) and the body frame turns
+        under them: seen from a frame that does not turn, the tilt rates of the x and y models spin
+        at about Izz / Ixx wz, and the two axes exchange their tilt. These inputs make the body rates
+        about x and y keep their direction in the world instead (wx' = wz wy, wy' = -wz wx in the
+        body), so x and y stay two independent subsystems in the frame of the heading at each solve,
+        however fast the vehicle yaws. The design's diagonal inertia."""
+        ixx, iyy, izz = self.config.plant.inertia
+        bx, by = (float(self.axes[a].sub.Bc[0, 0]) for a in ("x", "y"))
+        return -(iyy + izz - ixx) / iyy / bx, (ixx - iyy + izz) / ixx / by
+
+    @property
     def patterns(self) -> np.ndarray:
         """(4 axes, 4 rotors) rotor patterns in AXES order: u = us + patterns' v."""
         return np.array([self.axes[a].pattern for a in AXES])
+
+
+def heading_shrink(turns: np.ndarray) -> np.ndarray:
+    """(N-1,) the share of their tilt box the x and y QPs keep at x_1..x_{N-1} while the heading turns
+    by `turns` (rad, from the heading they solve in): 1 / (|cos| + |sin|), the largest box whose
+    turned copy stays inside the body's box of roll and pitch."""
+    t = np.asarray(turns, dtype=float)
+    return 1.0 / (np.abs(np.cos(t)) + np.abs(np.sin(t)))
 
 
 def plausibility_bounds(config: Config, sub: Subsystem) -> tuple[np.ndarray, float]:

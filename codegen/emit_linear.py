@@ -75,7 +75,18 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
     osqp = d.config.qp_solver == "osqp"
     if osqp and np.any(qp.Mq != 0):
         raise ValueError(f"axis {a}: the C step assumes a constant q (set up once in the workspace)")
+    shrink = None
+    if d.config.xy_frame == "heading" and a in ("x", "y"):
+        # what the state rows' bounds move by per unit of (1 - share) (codegen.design.heading_shrink),
+        # in the units of the solver's rows (the active set's are scaled by row_scale)
+        rows = qp.rows["state"]
+        dl, du = qp.shrunk_state_rows(np.zeros(qp.N - 1))
+        if not osqp:
+            dl, du = ax.active_set.row_scale * dl, ax.active_set.row_scale * du
+        shrink = dict(block=(rows.start, rows.stop, rows.per_stage),
+                      lo=_numbers(dl[rows.start:rows.stop], real), hi=_numbers(du[rows.start:rows.stop], real))
     return dict(
+        shrink=shrink,
         name=a, max_iter=ax.max_iter if osqp else ax.active_set.max_iter, states=ax.sub.states, n=qp.n, nz=qp.nz, nc=qp.nc, nt=2 * qp.n + 1,
         z_blocks=[(b.start, b.stop, b.per_stage) for b in qp.staged_variables], y_rest=_numbers(qp.y_rest, real),
         y_blocks=[(b.start, b.stop, b.per_stage) for b in qp.staged_rows],
@@ -124,6 +135,9 @@ def render_context(d: Design, real: str) -> dict:
         max_nx=max(a["n"] for a in axes), max_nt=max(a["nt"] for a in axes), gyro_alone=GYRO_ALONE,
         max_nz=max(a["nz"] for a in axes), max_nc=max(a["nc"] for a in axes),
         us_hover=c_number(common_hover(cfg.plant), real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
+        decoupling=[c_number(c, real) for c in d.decoupling],
+        xy_index=dict(wy=d.axes["x"].sub.states.index("wy"), pitch=d.axes["x"].sub.states.index("pitch"),
+                      wx=d.axes["y"].sub.states.index("wx"), roll=d.axes["y"].sub.states.index("roll")),
         fallback_max_error=c_number(cfg.limits.fallback_max_error, real),
         input_box_slack=c_number(st.INPUT_BOX_SLACK, real),
         patterns=[_numbers(row, real) for row in d.patterns],

@@ -122,6 +122,18 @@ class MpcQp:
 
         return move(z, self.staged_variables, np.zeros(self.nz)), move(y, self.staged_rows, self.y_rest)
 
+    def shrunk_state_rows(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dl, du) (nc,): what the bounds l, u move by when the state box at x_{i+1} shrinks to f[i]
+        times itself about zero (f (N-1,), each in (0, 1]); the other rows stay. Used by the x and y
+        QPs of the heading frame (codegen.design.heading_shrink)."""
+        rows = self.rows["state"]
+        dl, du = np.zeros(self.nc), np.zeros(self.nc)
+        k = np.repeat(1.0 - np.asarray(f, dtype=float), rows.per_stage)
+        cl, cu = self.cl[rows.start:rows.stop], self.cu[rows.start:rows.stop]
+        dl[rows.start:rows.stop] = -k * np.where(np.isfinite(cl), cl, 0.0)
+        du[rows.start:rows.stop] = -k * np.where(np.isfinite(cu), cu, 0.0)
+        return dl, du
+
     def theta(self, x0: np.ndarray, xs: np.ndarray, us: float) -> np.ndarray:
         return np.concatenate((x0, xs, [us]))
 

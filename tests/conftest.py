@@ -88,7 +88,9 @@ def fly(default_design):
 @pytest.fixture(scope="session")
 def flown_campaign(tmp_path_factory):
     """A 6-run copy of the campaign t1_nominal_c flown by a one-process pool, a two-process pool
-    (through the CLI) and a two-worker Dask cluster on loopback: (campaign file, {mode: folder})."""
+    (through the CLI) and a two-worker Dask cluster on loopback, and a 2-run, 2 s copy against
+    MuJoCo (plant = "mujoco") by the one-process pool and the same cluster: (campaign file,
+    {mode: folder}), modes pool1, pool2, dask, mujoco_pool1, mujoco_dask."""
     from distributed import LocalCluster
     from quadmpc.codegen.resources import CAMPAIGNS
     from quadmpc.firmware_sim.cli import main
@@ -98,10 +100,16 @@ def flown_campaign(tmp_path_factory):
     path = tmp / "small.toml"
     path.write_text((CAMPAIGNS / "t1_nominal_c.toml").read_text().replace("runs = 1000", "runs = 6"))
     c = load_campaign(path)
-    out = {mode: tmp / mode for mode in ("pool1", "pool2", "dask")}
+    mj = tmp / "mujoco.toml"
+    mj.write_text(path.read_text().replace("runs = 6", "runs = 2")
+                  .replace("[dispersion]", 'plant = "mujoco"\nduration_s = 2.0\n[dispersion]'))
+    c_mj = load_campaign(mj)
+    out = {mode: tmp / mode for mode in ("pool1", "pool2", "dask", "mujoco_pool1", "mujoco_dask")}
     run_campaign(c, out["pool1"], workers=1, progress=False)
+    run_campaign(c_mj, out["mujoco_pool1"], workers=1, progress=False)
     assert main(["campaign", str(path), "--out", str(out["pool2"]), "--workers", "2"]) == 0
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
         run_campaign(c, out["dask"], scheduler=cluster.scheduler_address, progress=False)
+        run_campaign(c_mj, out["mujoco_dask"], scheduler=cluster.scheduler_address, progress=False)
     return path, out

@@ -159,7 +159,7 @@ def _summary(folder):
 
 def test_the_summary_is_the_same_in_every_mode_and_worker_count(flown):
     _, out = flown
-    summaries = {mode: _summary(folder) for mode, folder in out.items()}
+    summaries = {mode: _summary(out[mode]) for mode in ("pool1", "pool2", "dask")}
     assert summaries["pool1"]["execution"] == {"mode": "local", "workers": 1}
     assert summaries["pool2"]["execution"] == {"mode": "local", "workers": 2}
     assert summaries["dask"]["execution"]["mode"] == "dask" and summaries["dask"]["execution"]["workers"] == 2
@@ -173,9 +173,28 @@ def test_the_summary_is_the_same_in_every_mode_and_worker_count(flown):
     assert set(s["tilt_rad"]) == set(s["final_error_m"]) == {"p50", "p99", "max"}
 
 
+def test_a_mujoco_campaign_flies_the_same_on_dask_as_locally(flown):
+    # plant = "mujoco": every Dask worker builds MuJoCo's model from the config itself; the runs
+    # must be MuJoCo's (the metrics say so) and identical to the local pool's
+    _, out = flown
+    local, dask = _summary(out["mujoco_pool1"]), _summary(out["mujoco_dask"])
+    assert dask["execution"]["mode"] == "dask" and local["plant"] == dask["plant"] == "mujoco"
+    for s in (local, dask):
+        s.pop("execution"), s.pop("timing")
+    assert local == dask and local["runs"] == 2
+    runs = {mode: read_records(out[mode]) for mode in ("mujoco_pool1", "mujoco_dask")}
+    for rs in runs.values():
+        for r in rs:
+            r.pop("worker")
+            for key in TIMING:
+                r["metrics"].pop(key, None)
+    assert runs["mujoco_pool1"] == runs["mujoco_dask"]
+    assert [r["metrics"]["plant"] for r in runs["mujoco_dask"]] == ["mujoco", "mujoco"]
+
+
 def test_every_run_is_the_same_in_every_mode_and_says_who_flew_it(flown):
     _, out = flown
-    records = {mode: read_records(folder) for mode, folder in out.items()}
+    records = {mode: read_records(out[mode]) for mode in ("pool1", "pool2", "dask")}
     workers = {mode: {r.pop("worker") for r in rs} for mode, rs in records.items()}
     assert len(workers["pool1"]) == 1 and all(w.startswith("pid ") for w in workers["pool2"])
     assert workers["dask"] and all(w.startswith("tcp://127.0.0.1:") for w in workers["dask"])

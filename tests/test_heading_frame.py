@@ -1,6 +1,8 @@
-"""[design] xy_frame = "heading" (issue 25, item 3): the x and y MPCs in the heading frame, where
-SPEC §2's x/y subsystems are exact for a rigid body; the generated C and its Python twin in
-lockstep, and closed loops on the rigid body and on MuJoCo."""
+"""[design] xy_frame = "heading" (issue 25, item 3, the default): the x and y MPCs in the frame of the
+present heading, where SPEC §2's x/y subsystems are exact at hover for a rigid body, the body's
+turning cancelled (Design.decoupling) and their tilt box shrunk by the turn the yaw axis plans
+(heading_shrink); the generated C and its Python twin in lockstep, and closed loops on the rigid
+body and on MuJoCo."""
 import dataclasses
 
 import numpy as np
@@ -8,8 +10,8 @@ import pytest
 from conftest import SCENARIOS
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES, ConfigError, load_config
-from quadmpc.codegen.design import design
-from quadmpc.codegen.model import IDX
+from quadmpc.codegen.design import design, heading_shrink
+from quadmpc.codegen.model import IDX, rotation
 from quadmpc.firmware_sim.controllers import make_controller
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 from quadmpc.firmware_sim.loop.plant import make_plant
@@ -58,24 +60,34 @@ def flown(designs):
     return get
 
 
-def test_xy_frame_is_checked_and_world_by_default():
-    assert load_config().xy_frame == "world"
-    assert load_config(overrides=HEADING).xy_frame == "heading"
+def test_xy_frame_is_checked_and_heading_by_default():
+    assert load_config().xy_frame == "heading" and load_config().plant.model == "rigid"
+    assert load_config(overrides={"design": {"xy_frame": "world"}}).xy_frame == "world"
     with pytest.raises(ConfigError, match=r"'design.xy_frame' = 'body'; allowed: 'world', 'heading'"):
         load_config(overrides={"design": {"xy_frame": "body"}})
 
 
-def test_ramp_reference():
+def test_ramp_reference(tmp_path):
+    # t1_all_yaw_turn: x, y, z step at t = 0, the yaw ramps through a full turn over 4 s
     sc = load_scenario("t1_all_yaw_turn")
     full = np.array([-2.0, -2.0, -2.0, 2 * np.pi])
-    assert np.array_equal(sc.reference(0.0), np.zeros(4))
-    assert np.allclose(sc.reference(2.5), 0.5 * full)
-    assert np.allclose(sc.reference(5.0), full) and np.allclose(sc.reference(9.0), full)
+    assert np.array_equal(sc.reference(0.0), [-2.0, -2.0, -2.0, 0.0])
+    assert np.allclose(sc.reference(1.0), [-2.0, -2.0, -2.0, np.pi / 2])
+    assert np.allclose(sc.reference(4.0), full) and np.allclose(sc.reference(9.0), full)
+    path = tmp_path / "s.toml"       # one duration for all four
+    path.write_text('name = "s"\nduration_s = 1.0\n[reference]\nkind = "ramp"\nramp_s = 2.0\npx = 1.0\nyaw_deg = 90.0\n')
+    assert np.allclose(load_scenario(path).reference(1.0), [0.5, 0.0, 0.0, np.pi / 4])
+
+
+LIST_ERROR = "'reference.ramp_s' must be a number > 0 or a list of 4 numbers >= 0"
 
 
 @pytest.mark.parametrize("table, message", [
     ('kind = "ramp"\npx = 1.0', "'reference.ramp_s' is required"),
     ('kind = "ramp"\nramp_s = 0.0', "'reference.ramp_s' must be > 0"),
+    ('kind = "ramp"\nramp_s = [1.0, 2.0]', LIST_ERROR),
+    ('kind = "ramp"\nramp_s = [1.0, 2.0, -1.0, 0.0]', LIST_ERROR),
+    ('kind = "ramp"\nramp_s = [0.0, 0.0, 0.0, 0.0]', LIST_ERROR),
     ('kind = "constant"\nramp_s = 2.0', "unknown key 'reference.ramp_s'"),
 ])
 def test_ramp_reference_errors(tmp_path, table, message):
@@ -184,19 +196,79 @@ def assert_settles(m):
     assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= MAX_TILT
 
 
+TURNS = ("t1_all", "t1_all_yaw90", "t1_all_yaw180", "t1_all_yaw_turn")
+
+
 @pytest.mark.parametrize("plant", ("rigid", "mujoco"))
-@pytest.mark.parametrize("name", ("t1_all", "t1_all_yaw90"))
-def test_heading_frame_settles_on_a_rigid_body(flown, plant, name):
-    """The generated C (float, default config in the heading frame): every axis within 8 s, roll
-    and pitch within 0.0351 rad (measured: t1_all 5.6 / 5.2 s, tilt 0.034; yaw 90 deg 6.0 / 5.4 s,
-    0.0348, the same on both plants)."""
-    assert_settles(flown(name, plant)[1])
+@pytest.mark.parametrize("profile", (None, "flight"))
+@pytest.mark.parametrize("name", TURNS)
+def test_heading_frame_settles_at_any_heading(flown, plant, profile, name):
+    """Issue 25's acceptance: the generated C (float; the default config, OSQP, and the flight
+    profile, the active set) flies T1 all with a yaw step of 45, 90 and 180 deg and with the yaw
+    ramping through a full turn in 4 s while x and y move: every axis within 8 s, roll and pitch
+    within 0.0351 rad, on the rigid body and on MuJoCo (measured, both plants and profiles: x / y
+    6.2 / 5.8, 6.6 / 6.4, 7.2 / 6.0, 5.6 / 5.8 s; tilt at most 0.0331; the turn's yaw 8.0 s)."""
+    assert_settles(flown(name, plant, profile)[1])
 
 
-def test_flight_profile_in_the_heading_frame(flown):
-    """configs/flight.toml (the active-set solver) in the heading frame: t1_all on the rigid body
-    settles within 8 s (measured 5.4 / 5.0 s, tilt 0.0341)."""
-    assert_settles(flown("t1_all", "rigid", "flight")[1])
+@pytest.mark.parametrize("name", ("t1_all_yaw180", "t1_all_yaw_turn"))
+def test_what_fast_turns_need(designs, name):
+    """The two parts of the heading frame a fast turn needs, each removed from the twin (the C's
+    lockstep twin, tests above): without the decoupling inputs the full turn leaves x and y
+    unsettled or tilts beyond the bound (the tilt rates spin at Izz / Ixx of the yaw rate); without
+    the shrunk tilt box the 180 deg turn tilts beyond it (measured 0.0365 and 0.0393 rad)."""
+    d = designs()
+
+    def fly(**patch):
+        c = ReferenceController(d)
+        for attr, value in patch.items():
+            setattr(c, attr, value.__get__(c))
+        return fly_scenario(name, c, d, "rigid")[1]
+
+    no_decoupling = fly(decoupling=lambda self: np.zeros(4))
+    no_shrink = fly(shrinks=lambda self, a: False)
+    for m in (no_decoupling, no_shrink):
+        with pytest.raises(AssertionError):
+            assert_settles(m)
+
+
+def test_decoupling_keeps_the_tilt_rate_in_the_world(designs):
+    """Yawing at 1.5 rad/s with a roll rate of 0.05 rad/s, one sample of the rigid body: with the
+    decoupling inputs (held over the sample, as the C applies them) the tilt rate (the body's x/y
+    rate in the world) moves by under a fifth of what it moves without (measured 0.0034 against
+    0.022 rad/s), where the x and y models hold it."""
+    d = designs()
+    plant = make_plant(d.config.plant, d.config.Ts)
+    x = np.zeros(12)
+    x[IDX["wz"]], x[IDX["wx"]] = 1.5, 0.05
+    cx, cy = d.decoupling
+
+    def tilt_rate(s):
+        return (rotation(*s[3:6], "rigid") @ np.array([s[0], s[1], 0.0]))[:2]
+
+    moved = []
+    for on in (False, True):
+        v = np.zeros(4)
+        if on:
+            v[AXES.index("x")] = cx * x[IDX["wz"]] * x[IDX["wx"]]
+            v[AXES.index("y")] = cy * x[IDX["wz"]] * x[IDX["wy"]]
+        s = plant.step(plant.initial_state(x), d.us + d.patterns.T @ v, 0.0)
+        moved.append(np.linalg.norm(tilt_rate(s) - tilt_rate(x)))
+    assert moved[1] < 0.2 * moved[0]
+
+
+def test_the_tilt_box_shrinks_with_the_planned_turn():
+    """heading_shrink: the box keeps all of itself without a turn, 1/sqrt(2) at 45 deg, all again
+    at 90 deg (roll and pitch exchange); a box of that share turned by the angle stays inside the
+    body's box, and a larger one does not."""
+    turns = np.array([0.0, np.pi / 4, np.pi / 2, 2.0, -0.3])
+    f = heading_shrink(turns)
+    np.testing.assert_allclose(f[:3], [1.0, 1 / np.sqrt(2), 1.0], rtol=1e-12)
+    corners = np.array([[1.0, 1.0, -1.0, -1.0], [1.0, -1.0, 1.0, -1.0]])
+    for t, share in zip(turns, f):
+        c, s = np.cos(t), np.sin(t)
+        turned = np.array([[c, s], [-s, c]]) @ corners
+        assert np.abs(share * turned).max() <= 1 + 1e-12 < np.abs(1.01 * share * turned).max()
 
 
 def test_world_frame_does_not_settle_on_a_rigid_body(flown):

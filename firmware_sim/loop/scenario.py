@@ -15,7 +15,8 @@
     px = 0.0
     # or: kind = "mpc_path", tf_s = 40.0 (optional)
     # or: kind = "ramp", px, py, pz, yaw_deg as for "constant" and ramp_s: the reference moves at
-    # constant speed from 0 (t = 0) to them (t = ramp_s), then holds (yaw_deg = 360: a full turn)
+    # constant speed from 0 (t = 0) to them (t = ramp_s), then holds (yaw_deg = 360: a full turn);
+    # ramp_s = [px, py, pz, yaw] (s, each >= 0, 0 a step): a duration per reference
 
 The reference is always [px, py, pz, yaw] with yaw in rad.
 
@@ -133,13 +134,14 @@ class ConstantReference:
 
 @dataclass(frozen=True)
 class RampReference:
-    """From 0 at t = 0 to a fixed [px, py, pz, yaw] (m, m, m, rad) at t = ramp_s at constant speed,
-    held from then on."""
+    """From 0 at t = 0 to a fixed [px, py, pz, yaw] (m, m, m, rad) at constant speed, each reached
+    at its ramp_s (s; 0: a step at t = 0), held from then on."""
     value: tuple
-    ramp_s: float
+    ramp_s: tuple
 
     def __call__(self, t: float) -> np.ndarray:
-        return min(t / self.ramp_s, 1.0) * np.array(self.value)
+        done = [1.0 if r == 0 else min(t / r, 1.0) for r in self.ramp_s]
+        return np.array(done) * np.array(self.value)
 
 
 @dataclass(frozen=True)
@@ -297,6 +299,17 @@ def _initial_state(table: dict) -> tuple:
     return tuple(x0[s] for s in STATE_NAMES)
 
 
+def _ramp_durations(value) -> tuple:
+    """ramp_s: one duration > 0 for all four references, or [px, py, pz, yaw], each >= 0."""
+    if not isinstance(value, list):
+        return (positive(value, "reference.ramp_s"),) * 4
+    durations = tuple(number(v, "reference.ramp_s") for v in value)
+    if len(durations) != 4 or min(durations) < 0 or max(durations) == 0:
+        raise ScenarioError("'reference.ramp_s' must be a number > 0 or a list of 4 numbers >= 0 "
+                            f"(px, py, pz, yaw; 0: a step), not all 0, got {value!r}")
+    return durations
+
+
 def _reference(table: dict) -> ConstantReference | RampReference | MpcPathReference:
     if "kind" not in table:
         raise ScenarioError(f"'reference.kind' is required; allowed: {', '.join(REFERENCE_KINDS)}")
@@ -310,7 +323,7 @@ def _reference(table: dict) -> ConstantReference | RampReference | MpcPathRefere
         if not ramp:
             return ConstantReference(value)
         _required(table, ramp, "reference")
-        return RampReference(value, positive(table["ramp_s"], "reference.ramp_s"))
+        return RampReference(value, _ramp_durations(table["ramp_s"]))
     if kind == "mpc_path":
         check_keys(table, ("kind", "tf_s"), "reference")
         tf = number(table.get("tf_s", 40.0), "reference.tf_s")

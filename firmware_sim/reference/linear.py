@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES
-from quadmpc.codegen.design import AxisDesign, Design
-from quadmpc.codegen.model import IDX, euler_rates, wrap_angle
+from quadmpc.codegen.design import AxisDesign, Design, heading_shrink
+from quadmpc.codegen.model import IDX, wrap_angle
 from quadmpc.codegen.osqp_setup import OSQP_STATUS, make_solver
 from quadmpc.firmware_sim.protocol import StepResult
 from quadmpc.firmware_sim.reference import active_set
@@ -99,6 +100,9 @@ def merge_and_clip(patterns: np.ndarray, us_hover: np.ndarray, v: np.ndarray, u_
     return np.where(np.isfinite(u), u, us_hover)     # last line of defence: NaN passes np.clip
 
 
+RATE = 0     # the x and y models' first state: their body rate (wy, wx)
+
+
 class ReferenceController:
     """The four linear MPCs and their estimators, stepped with OSQP from Python."""
 
@@ -133,6 +137,8 @@ class ReferenceController:
         self.plan_age = {}                # axis -> control steps since that solve
         self.psi_frame = 0.0              # xy_frame "heading": the heading x and y last worked in
         self.wz_frame = 0.0               # and the yaw axis' rate with it
+        self.shrink = None                # (N-1,) x/y tilt box shares this step (heading_shrink); None: 1
+        self.rates = {}                   # x, y -> the body rate each solved from this step (decoupling)
 
     def set_estimator(self, enabled: bool) -> None:
         self.estimator = bool(enabled)
@@ -185,6 +191,9 @@ class ReferenceController:
             z, y, status, iterations = self.solve_active_set(a, theta)
         else:
             q, l, u = ax.qp.vectors(x0, xs, us)
+            if self.shrinks(a):
+                dl, du = ax.qp.shrunk_state_rows(self.shrink)
+                l, u = l + dl, u + du
             solver = self.solvers[a]
             solver.update(q=q, l=l, u=u)
             if a in self.plan:
@@ -218,8 +227,16 @@ class ReferenceController:
         computes it."""
         ax = self.design.axes[a]
         warm = ax.qp.shift(*self.plan[a], self.plan_age[a] + 1)[1] if a in self.plan else None
-        sol = active_set.solve(ax.degraded if self.degraded[a] else ax.active_set, theta, warm)
+        qp = ax.degraded if self.degraded[a] else ax.active_set
+        if self.shrinks(a):
+            dl, du = ax.qp.shrunk_state_rows(self.shrink)
+            qp = replace(qp, el=qp.el + qp.row_scale * dl, eu=qp.eu + qp.row_scale * du)
+        sol = active_set.solve(qp, theta, warm)
         return sol.z.copy(), sol.signs, sol.status, sol.iterations
+
+    def shrinks(self, a: str) -> bool:
+        """Whether axis a solves with its tilt box shrunk this step (x and y while the yaw axis plans)."""
+        return a in ("x", "y") and self.shrink is not None
 
     def govern(self, a: str, r: float, y: float) -> float:
         """Reference governor: the reference the axis tracks moves towards r by at most
@@ -271,18 +288,20 @@ class ReferenceController:
         return x0, dist
 
     def to_heading(self, ya: np.ndarray, good: bool, glitch: bool, xf: np.ndarray, rf: np.ndarray) -> None:
-        """x and y into the heading frame of a rigid body (SPEC §1), where their models are exact,
-        in place: their velocity and position in xf (12,) and reference in rf (4,) turned by -psi,
-        their body rates in xf made the roll and pitch rates (the Euler-rate map of R = Rz Ry Rx:
-        yawing while tilted moves the tilt from pitch to roll, which the x and y models' angle =
-        integral of rate would miss).
+        """x and y into the frame of the present heading, in place: their velocity and position in xf
+        (12,) and reference in rf (4,) turned by -psi. x and y predict in this frame as if it did
+        not turn (their models are exact there at hover on a rigid body, SPEC §1): the tilt is the
+        roll and pitch, the tilt rates the body rates, which Design.decoupling keeps from spinning
+        while the vehicle yaws, and the heading the yaw axis plans shrinks their tilt box
+        (planned_shrink).
 
         psi and the yaw rate are what the yaw axis solves from (its filter's estimate, or its
         prediction over a glitch, else the measurement ya), held while its input is bad, so a yaw
         glitch cannot corrupt x and y. What x and y keep from the last sample is in the last psi's
-        frame and turns by the change: their priors' velocity and position (jointly: each pair
-        spans both axes) and the governed references. Their disturbances are body-frame inputs and
-        stay; plans hold no position.
+        frame and turns by the change: their priors' body rates, tilt, velocity and position
+        (jointly: each pair spans both axes; the tilt as the thrust's direction, (pitch, -roll)) and
+        the governed references. Their disturbances are body-frame inputs and stay; plans hold no
+        position.
         """
         yaw, ax, ay = (self.design.axes[a] for a in ("yaw", "x", "y"))
         psi = self.psi_frame
@@ -295,14 +314,35 @@ class ReferenceController:
             px, py = self.prior["x"], self.prior["y"]
             for i, j in ((ax.sub.velocity, ay.sub.velocity), (ax.sub.output, ay.sub.output)):
                 px[i], py[j] = rotated(px[i], py[j], turn)
+            # the tilt (pitch, -roll) and its rate (wy, -wx) turn as world pairs
+            for i, j in ((ax.sub.states.index("pitch"), ay.sub.states.index("roll")), (RATE, RATE)):
+                px[i], py[j] = rotated(px[i], py[j], -turn)
         if "x" in self.ref_gov and "y" in self.ref_gov:
             self.ref_gov["x"], self.ref_gov["y"] = rotated(self.ref_gov["x"], self.ref_gov["y"], turn)
         self.psi_frame = psi
         for i, j in (("vx", "vy"), ("px", "py")):
             xf[IDX[i]], xf[IDX[j]] = rotated(xf[IDX[i]], xf[IDX[j]], psi)
         rf[ax.ref_index], rf[ay.ref_index] = rotated(rf[ax.ref_index], rf[ay.ref_index], psi)
-        w = (xf[IDX["wx"]], xf[IDX["wy"]], self.wz_frame)
-        xf[IDX["wx"]], xf[IDX["wy"]], _ = euler_rates(w, xf[IDX["roll"]], xf[IDX["pitch"]], "rigid", ops=math)
+
+    def planned_shrink(self, x0: np.ndarray, ref: float, dist: float) -> np.ndarray:
+        """(N-1,) the share of their tilt box x and y keep at x_1..x_{N-1}: heading_shrink of the
+        turn the yaw axis' plan (just solved from x0) makes from now to each stage, so that a tilt x
+        and y plan in the present heading's frame stays within the body's roll and pitch box in the
+        heading of its stage."""
+        ax = self.design.axes["yaw"]
+        xs, _, _ = ax.target(ref, dist)
+        turns = ax.planned_outputs(x0, xs, self.plan["yaw"][0]) - x0[ax.sub.output]
+        return heading_shrink(turns)
+
+    def decoupling(self) -> np.ndarray:
+        """(4,) the axis inputs that cancel the body's turning (Design.decoupling) from the yaw rate
+        of the frame and the body rates x and y solved from; 0 where either is missing (bad input)."""
+        out = np.zeros(4)
+        if "x" in self.rates and "y" in self.rates:
+            cx, cy = self.design.decoupling
+            out[AXES.index("x")] = cx * self.wz_frame * self.rates["y"]
+            out[AXES.index("y")] = cy * self.wz_frame * self.rates["x"]
+        return out
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
         d = self.design
@@ -320,6 +360,7 @@ class ReferenceController:
         if heading:
             good["x"] = good["y"] = good["x"] and good["y"]      # either mixes both
         xf, rf = x.copy(), ref.copy()
+        self.shrink = None
         for k in range(len(AXES)):
             i = (k + AXES.index("yaw")) % len(AXES)      # yaw first: x and y may work in its heading
             a = AXES[i]
@@ -343,10 +384,18 @@ class ReferenceController:
             t0 = time.perf_counter_ns()
             v[i], status[i], iters[i] = self.solve_axis(a, x0, r, dist)
             self.axis_us[i] = (time.perf_counter_ns() - t0) / 1e3
+            if heading and a == "yaw":
+                self.shrink = self.planned_shrink(x0, r, dist) if status[i] == st.SOLVED else None
+            elif heading and a in ("x", "y"):
+                self.rates[a] = float(x0[RATE])
+        turning = self.decoupling() if heading else np.zeros(4)
+        self.rates = {}
+        v = v + turning
         u = merge_and_clip(d.patterns, d.us, v, d.config.plant.u_min, d.config.plant.u_max)
         for a in AXES:
             ax = d.axes[a]
-            applied = float(ax.split @ (u - d.us))          # the axis input the rotors receive
+            # the axis input the rotors receive, but what cancels the turning: what the models see
+            applied = float(ax.split @ (u - d.us)) - turning[AXES.index(a)]
             acting = self.pending[a] if d.delay_steps else applied
             if a in self.xhat:
                 self.prior[a] = ax.estimator.predict(self.xhat[a], acting)
