@@ -116,12 +116,19 @@ class Design:
         return np.array([self.axes[a].pattern for a in AXES])
 
 
+# A planned turn below this (rad) shrinks no tilt box: it would by under 0.1 % (3.5e-5 rad of the
+# seed's 2 deg), far inside the bound's tightening by the angle estimate's sigma, and the C skips
+# the work of moving the bounds in the steps that hold a heading.
+TURN_NEGLIGIBLE = 1e-3
+
+
 def heading_shrink(turns: np.ndarray) -> np.ndarray:
     """(N-1,) the share of their tilt box the x and y QPs keep at x_1..x_{N-1} while the heading turns
     by `turns` (rad, from the heading they solve in): 1 / (|cos| + |sin|), the largest box whose
-    turned copy stays inside the body's box of roll and pitch."""
+    turned copy stays inside the body's box of roll and pitch; 1 below TURN_NEGLIGIBLE."""
     t = np.asarray(turns, dtype=float)
-    return 1.0 / (np.abs(np.cos(t)) + np.abs(np.sin(t)))
+    share = 1.0 / np.sqrt(1.0 + np.abs(np.sin(2.0 * t)))    # (|cos| + |sin|)^2 = 1 + |sin 2t|: one sine
+    return np.where(np.abs(t) < TURN_NEGLIGIBLE, 1.0, share)
 
 
 def plausibility_bounds(config: Config, sub: Subsystem) -> tuple[np.ndarray, float]:

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import status as st
 from .config import AXES, Config
-from .design import Design, design
+from .design import TURN_NEGLIGIBLE, Design, design
 from .emit_nmpc import write_nmpc_tree
 from .emit_qp import write_qp
 from .estimator import GYRO_ALONE
@@ -121,6 +121,22 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
     )
 
 
+# Terms of the sine and cosine series on [-pi/4, pi/4] (the glue's sin_cos): the first left out is
+# below the real type's rounding there (float: 1.8e-9 and 1.1e-10; double: 4.6e-17 and 2.0e-18).
+TRIG_TERMS = {"float": (4, 5), "double": (7, 8)}
+PIO2_HI = 1.5703125     # pi/2 to 8 bits: k * PIO2_HI is exact for every k the reduction meets
+
+
+def _trig(real: str) -> dict:
+    """The constants of sin_cos: 2/pi, pi/2 in two parts (Cody-Waite), and the nested series'
+    factors 1 / ((2j)(2j+1)) (sine) and 1 / ((2j-1)(2j)) (cosine), j = 1 .. terms."""
+    ns, nc = TRIG_TERMS[real]
+    return dict(two_over_pi=c_number(2 / math.pi, real), pio2_hi=c_number(PIO2_HI, real),
+                pio2_lo=c_number(math.pi / 2 - PIO2_HI, real),
+                sin=[c_number(1 / ((2 * j) * (2 * j + 1)), real) for j in range(1, ns + 1)],
+                cos=[c_number(1 / ((2 * j - 1) * (2 * j)), real) for j in range(1, nc + 1)])
+
+
 def render_context(d: Design, real: str) -> dict:
     cfg = d.config
     axes = [_axis_context(d, a, real) for a in AXES]
@@ -135,7 +151,8 @@ def render_context(d: Design, real: str) -> dict:
         max_nx=max(a["n"] for a in axes), max_nt=max(a["nt"] for a in axes), gyro_alone=GYRO_ALONE,
         max_nz=max(a["nz"] for a in axes), max_nc=max(a["nc"] for a in axes),
         us_hover=c_number(common_hover(cfg.plant), real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
-        decoupling=[c_number(c, real) for c in d.decoupling],
+        decoupling=[c_number(c, real) for c in d.decoupling], trig=_trig(real),
+        turn_negligible=c_number(TURN_NEGLIGIBLE, real),
         xy_index=dict(wy=d.axes["x"].sub.states.index("wy"), pitch=d.axes["x"].sub.states.index("pitch"),
                       wx=d.axes["y"].sub.states.index("wx"), roll=d.axes["y"].sub.states.index("roll")),
         fallback_max_error=c_number(cfg.limits.fallback_max_error, real),

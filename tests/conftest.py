@@ -34,6 +34,12 @@ def committed(path: str) -> str:
     return out.stdout
 
 
+def bad_together(d, a: str) -> tuple:
+    """The axes that bad input of axis a (a state or reference entry) makes BAD_INPUT: x and y
+    together in the heading frame (each mixes both), else a alone."""
+    return ("x", "y") if d.config.xy_frame == "heading" and a in ("x", "y") else (a,)
+
+
 def axis_boxes(d):
     """(lo (4,), hi (4,)) of the axis inputs v, x, y, z, yaw."""
     return (np.array([d.axes[a].input_lo for a in AXES]), np.array([d.axes[a].input_hi for a in AXES]))

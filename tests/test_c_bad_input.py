@@ -7,9 +7,9 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import INPUT_TOL, axis_boxes, merged
+from conftest import INPUT_TOL, axis_boxes, bad_together, merged
 from quadmpc.codegen import status as st
-from quadmpc.codegen.config import load_config
+from quadmpc.codegen.config import AXES, load_config
 from quadmpc.codegen.model import IDX
 from quadmpc.codegen.pin import manifest_files
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
@@ -35,6 +35,12 @@ _DESIGN = {}
 @pytest.fixture(autouse=True)
 def _design(default_design):
     _DESIGN["d"] = default_design
+
+
+def bad_with(axis: int) -> list:
+    """The axes bad input of `axis` makes bad (conftest.bad_together: x and y together in the
+    heading frame, the default)."""
+    return [AXES.index(a) for a in bad_together(_DESIGN["d"], AXES[axis])]
 
 
 def safe(r):
@@ -69,16 +75,17 @@ def recover(ctl, calls=30):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 @pytest.mark.parametrize("state", sorted(IDX, key=IDX.get))
 def test_non_finite_state_entry(ctl, bad, state):
-    """NaN/±Inf in one state: that axis reports BAD_INPUT, the others still solve, the command is
-    safe, d_hat is untouched when the z axis is the bad one; then recovery."""
+    """NaN/±Inf in one state: that axis reports BAD_INPUT (x and y together: in the heading frame,
+    the default, each mixes both), the others still solve, the command is safe, d_hat is untouched
+    when the z axis is the bad one; then recovery."""
     d0 = biased_warmup(ctl)
     x = HOVER.copy()
     x[IDX[state]] = bad
     r = ctl.step(x, REF0)
     axis = STATE_AXIS[state]
     assert safe(r)
-    assert r.status[axis] == st.BAD_INPUT
-    assert all(r.status[a] != st.BAD_INPUT for a in range(4) if a != axis)
+    assert all(r.status[a] == st.BAD_INPUT for a in bad_with(axis))
+    assert all(r.status[a] != st.BAD_INPUT for a in range(4) if a not in bad_with(axis))
     if axis == 2:
         assert r.d_hat == d0
     assert list(recover(ctl).status) == [st.SOLVED] * 4
@@ -87,12 +94,14 @@ def test_non_finite_state_entry(ctl, bad, state):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e6, -1e6])
 @pytest.mark.parametrize("entry", range(4))
 def test_bad_reference_entry(ctl, bad, entry):
-    """A non-finite or absurd (1e6 m / rad) reference entry is rejected on its axis only."""
+    """A non-finite or absurd (1e6 m / rad) reference entry is rejected on its axis (and on its
+    x / y partner, in the heading frame), never on z or yaw for an x / y entry."""
     d0 = biased_warmup(ctl)
     ref = REF0.copy()
     ref[entry] = bad
     r = ctl.step(HOVER, ref)
-    assert safe(r) and r.status[entry] == st.BAD_INPUT
+    assert safe(r) and all(r.status[a] == st.BAD_INPUT for a in bad_with(entry))
+    assert all(r.status[a] != st.BAD_INPUT for a in range(4) if a not in bad_with(entry))
     if entry == 2:
         assert r.d_hat == d0
     assert list(recover(ctl).status) == [st.SOLVED] * 4

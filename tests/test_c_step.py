@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import bad_together
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES
 from quadmpc.codegen.model import IDX
@@ -73,8 +74,8 @@ def test_yaw_reference_is_taken_modulo_2pi(ctl, default_design, kind, y0, ref, s
 def test_bad_input_applies_the_trim_input(ctl, default_design, kind, axis, state):
     """A NaN in an axis' state: that axis applies its last good target input (the trim input,
     -d_hat clamped to d_max: the input that held the biased hover; the Python twin's us_last, fed
-    the same steps), with 0 iterations; the estimate is kept when z is the bad axis; the other axes
-    solve."""
+    the same steps), with 0 iterations (x and y both, in the heading frame); the estimate is kept
+    when z is the bad axis; the other axes solve."""
     twin = ReferenceController(default_design)
     x = np.zeros(12)
     x[IDX["pz"]] = -0.05
@@ -86,8 +87,9 @@ def test_bad_input_applies_the_trim_input(ctl, default_design, kind, axis, state
     bad = x.copy()
     bad[IDX[state]] = np.nan
     r = ctl.step(bad, np.zeros(4))
-    assert r.status[axis] == st.BAD_INPUT and r.iterations[axis] == 0
-    assert all(r.status[a] == st.SOLVED for a in range(4) if a != axis)
+    bad_axes = [AXES.index(a) for a in bad_together(default_design, AXES[axis])]
+    assert all(r.status[a] == st.BAD_INPUT and r.iterations[a] == 0 for a in bad_axes)
+    assert all(r.status[a] == st.SOLVED for a in range(4) if a not in bad_axes)
     assert abs(r.v[axis] - trim) <= TOL[kind]
     if axis == 2:
         assert r.d_hat == last.d_hat
@@ -151,13 +153,13 @@ def test_observer_starts_from_the_first_measurement(ctl, default_design, kind):
 
 def test_bad_input_before_any_good_step_applies_hover(ctl, kind):
     """Bad input on the very first step: the axis has no target input yet and applies 0 (hover on
-    that axis); the estimate is 0."""
+    that axis; a bad px takes y along in the heading frame); the estimate is 0."""
     x = np.zeros(12)
     x[IDX["px"]] = np.nan
     x[IDX["vz"]] = np.inf
     r = ctl.step(x, np.zeros(4))
-    assert list(r.status) == [st.BAD_INPUT, st.SOLVED, st.BAD_INPUT, st.SOLVED]
-    assert r.v[0] == 0.0 and r.v[2] == 0.0 and r.d_hat == 0.0
+    assert list(r.status) == [st.BAD_INPUT, st.BAD_INPUT, st.BAD_INPUT, st.SOLVED]
+    assert r.v[0] == r.v[1] == r.v[2] == 0.0 and r.d_hat == 0.0
 
 
 def test_plausibility_limits_are_inclusive(ctl, default_design, kind):

@@ -14,7 +14,7 @@ def test_defaults_are_the_spec_numbers():
     assert c.axes["x"].state_max[1] == 0.035
     assert c.observer.poles == (0.4, 0.5, 0.6)
     # the flown plant: the seed model for now (issue 25), no lag, no drag, the generated MJCF
-    assert (c.plant.model, c.plant.motor_time_constant_s, c.plant.mjcf) == ("seed", 0.0, "")
+    assert (c.plant.model, c.plant.motor_time_constant_s, c.plant.mjcf) == ("rigid", 0.0, "")
     assert c.plant.drag_linear == c.plant.drag_quadratic == (0.0, 0.0, 0.0)
     assert c.plant.mjcf_actuators == ("rotor1", "rotor2", "rotor3", "rotor4")
 

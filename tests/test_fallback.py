@@ -141,12 +141,14 @@ def test_c_fallback_equals_python(default_design):
 def test_reference_governor_moves_at_its_rate_and_respects_the_yaw_wrap(kind):
     """With the flight profile's governor, a 2 m x step is tracked as a reference moving 0.5 m/s
     (0.1 m per 0.2 s step), and a yaw reference across ±π stays a small turn even when the measured
-    yaw wraps from +π to -π between two steps (a sensor's wrap must not unwind the governor)."""
+    yaw wraps from +π to -π between two steps (a sensor's wrap must not unwind the governor). In
+    the world frame, so that the x reference stays the x axis' at a yaw of 179°."""
     from pathlib import Path
 
     from quadmpc.codegen.model import IDX
 
-    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight_osqp.toml"))
+    d = design(load_config(Path(__file__).resolve().parent.parent / "configs" / "flight_osqp.toml",
+                           overrides={"design": {"xy_frame": "world"}}))
     ctl = ReferenceController(d) if kind == "python" else CController(generated_dir(d.config, "double"))
     ctl.reset()
     x = np.zeros(12)

@@ -39,9 +39,9 @@ STACK_BUDGET = {"linear": 1024, "nmpc": 1536}
 ANGLE_BOUND = 0.035 + 1e-4      # rad, as tests/test_scenarios.py
 UNSOLVED = 2                    # axis steps of a scenario that may fall back, as tests/test_scenarios.py
 # What the controller's objects may take from outside themselves: float libm calls (linear: yaw
-# modulo 2 pi; NMPC: the model's trigonometry, the Cholesky's square root, the yaw wrap) and the
-# compiler's block helpers.
-ALLOWED_EXTERNALS = {"linear": {"fmodf", "memset", "memcpy"},
+# modulo 2 pi, the heading frame's square root; NMPC: the model's trigonometry, the Cholesky's square
+# root, the yaw wrap) and the compiler's block helpers.
+ALLOWED_EXTERNALS = {"linear": {"fmodf", "sqrtf", "memset", "memcpy"},
                      "nmpc": {"sinf", "cosf", "sqrtf", "ceilf", "memset", "memcpy", "memmove"}}
 # Largest |du| of the NMPC on the target against the host float build, same states in: measured
 # 3.6e-7 on n1_x and n1_path (make target), i.e. a few float ulps.

@@ -2,7 +2,7 @@
 ReferenceController's guard rails (SPEC §3, §6)."""
 import numpy as np
 import pytest
-from conftest import INPUT_TOL, axis_boxes, merged
+from conftest import INPUT_TOL, axis_boxes, bad_together, merged
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import load_config
 from quadmpc.codegen.design import design
@@ -225,7 +225,8 @@ def _biased_hover_run(d, ctrl, steps=8, dist=-0.1):
 @pytest.mark.parametrize("state", ["wy", "pitch", "px", "roll", "vy", "vz", "pz", "wz", "yaw"])
 def test_bad_state_entry(d, state, bad):
     """Scenario: after 8 biased closed-loop steps (d_hat != 0), one state entry is NaN or Inf.
-    Property: exactly the axis owning that state reports BAD_INPUT, the others solve; the
+    Property: exactly the axis owning that state reports BAD_INPUT (x and y together in the
+    heading frame: conftest.bad_together), the others solve; the
     command is finite and inside the rotor limits [0, 1.5]. A bad z state leaves d_hat()
     exactly unchanged (the estimator skips the measurement and keeps its prediction, in which d
     is constant); a bad state of another axis does not disturb the z estimator: d_hat matches a twin controller given the clean state, to 1e-12 (the x, y, yaw
@@ -240,7 +241,7 @@ def test_bad_state_entry(d, state, bad):
     xb[IDX[state]] = bad
     res = ctrl.step(xb, np.zeros(4))
     for i, a in enumerate(AXES):
-        assert res.status[i] == (st.BAD_INPUT if a == owner else st.SOLVED), (a, res.status)
+        assert res.status[i] == (st.BAD_INPUT if a in bad_together(d, owner) else st.SOLVED), (a, res.status)
     assert_safe_command(d, res)
     if owner == "z":
         assert ctrl.d_hat() == before

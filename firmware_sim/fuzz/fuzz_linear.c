@@ -34,7 +34,8 @@ static quad_real prev[16];         /* the previous step's x and ref */
 static quad_real d_prev;           /* the last d_hat reported ... */
 static int d_known;                /* ... unless a call passed info = NULL since */
 
-/* Which axes' input the step must reject (bad[a] = 1): an entry non-finite or implausible. Returns
+/* Which axes' input the step must reject (bad[a] = 1): an entry non-finite or implausible (x and y
+ * together in the heading frame). Returns
  * the number of axes left to solve. */
 static int rejected_axes(const quad_real v[16], int bad[4])
 {
@@ -45,6 +46,9 @@ static int rejected_axes(const quad_real v[16], int bad[4])
     }
     for (i = 0; i < 4; i++) {
         if (!fuzz_entry_ok(v[12 + i], FUZZ_BOUND[12 + i])) bad[FUZZ_REF_AXIS[i]] = 1;
+    }
+    if (FUZZ_XY_TOGETHER) {
+        bad[QUAD_MPC_X] = bad[QUAD_MPC_Y] = bad[QUAD_MPC_X] || bad[QUAD_MPC_Y];
     }
     for (a = 0; a < 4; a++) solves += !bad[a];
     return solves;

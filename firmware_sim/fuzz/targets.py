@@ -107,7 +107,8 @@ def generated_tree(target: Target) -> Path:
 
 def limits_header(target: Target) -> str:
     """fuzz_limits.h of the target: FUZZ_BOUND[16] (x then ref), FUZZ_STATUS_COUNT, and for the
-    linear API FUZZ_STATE_AXIS[12] and FUZZ_REF_AXIS[4]."""
+    linear API FUZZ_STATE_AXIS[12], FUZZ_REF_AXIS[4] and FUZZ_XY_TOGETHER (1 in the heading frame,
+    where bad input of x or y makes both bad: each mixes both)."""
     cfg = target.config()
     num = lambda v: c_number(v, target.real)        # noqa: E731
     lines = ["/* fuzz_limits.h - written by quadmpc.firmware_sim.fuzz.targets from the design */",
@@ -123,7 +124,8 @@ def limits_header(target: Target) -> str:
             ref_bound[ax.ref_index], ref_axis[ax.ref_index] = ax.ref_bound, a
         bound += ref_bound
         lines += [f"static const int FUZZ_STATE_AXIS[12] = {{ {', '.join(map(str, state_axis))} }};",
-                  f"static const int FUZZ_REF_AXIS[4] = {{ {', '.join(map(str, ref_axis))} }};"]
+                  f"static const int FUZZ_REF_AXIS[4] = {{ {', '.join(map(str, ref_axis))} }};",
+                  f"#define FUZZ_XY_TOGETHER {int(cfg.xy_frame == 'heading')}"]
     else:
         bound = list(state_bounds(cfg.limits)) + list(reference_bounds(cfg.limits))
     lines.append(f"static const quad_real FUZZ_BOUND[16] = {{ {', '.join(num(b) for b in bound)} }};")

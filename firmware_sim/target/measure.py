@@ -428,13 +428,22 @@ def hardest_qps(d_uncapped, count: int = HARD_SAMPLES) -> dict:
     return out
 
 
-def axis_counts(cfg, x: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def axis_counts(cfg, d, thetas: dict) -> tuple[np.ndarray, np.ndarray]:
     """(instructions per axis (4,), iterations (4,)) of the first step after a reset in flight (the
-    state x whole, its rates included) at (x, ref), on the profiling image of config cfg."""
+    state whole, its rates included) posing axis a the QP of thetas[a] (pil_state), on the
+    profiling image of config cfg. x, y and z are posed with the yaw at rest, since the turn a yaw
+    plan makes shrinks the x and y QPs' tilt box in the heading frame (a QP other than the posed
+    one), and the yaw in a second step: an axis' count is its own solve's."""
     with PILController(build_firmware(generated_dir(cfg, "float"), profiling=True), count_instructions=True) as pil:
-        pil.reset(in_flight=True)
-        r = pil.step(x, ref)
-        return np.array(pil.axis_instructions), np.array(r.iterations)
+        instructions, iterations = np.zeros(4), np.zeros(4, dtype=int)
+        at_rest = dict(thetas, yaw=np.zeros_like(thetas["yaw"]))
+        for posed, axes in ((at_rest, ("x", "y", "z")), (thetas, ("yaw",))):
+            pil.reset(in_flight=True)
+            r = pil.step(*pil_state(d, posed))
+            for a in axes:
+                i = AXES.index(a)
+                instructions[i], iterations[i] = pil.axis_instructions[i], r.iterations[i]
+        return instructions, iterations
 
 
 def active_set_worst_case(cfg, d) -> dict:
@@ -447,20 +456,20 @@ def active_set_worst_case(cfg, d) -> dict:
     (refinement and recheck; rare, in float) costs final_iteration more."""
     from quadmpc.firmware_sim.bench.qp import active_set_config, uncapped_config
     hard = hardest_qps(design(uncapped_config(cfg.effective)))
-    x, ref = pil_state(d, {a: th for a, (th, _) in hard.items()})
+    thetas = {a: th for a, (th, _) in hard.items()}
     full = np.array([hard[a][1] for a in AXES])
     caps = np.array([cfg.active_set.max_iter[a] for a in AXES])
     uncapped = active_set_config({"active_set": {"max_iter": {a: int(c) for a, c in zip(AXES, np.maximum(full, caps))}}},
                                  base=cfg.effective)
-    steps, its = axis_counts(uncapped, x, ref)
+    steps, its = axis_counts(uncapped, d, thetas)
     if not (its == full).all():
         raise RuntimeError(f"the target's iterations {its} differ from the host's {full}")
     short = full <= caps                          # axes that finish before their cap
-    at_cap, _ = axis_counts(cfg, x, ref)
+    at_cap, _ = axis_counts(cfg, d, thetas)
     counts = [steps]
     for j in range(1, LAST_ITERATIONS + 1):
         capped = {a: int(c - j) if s_ else int(cap) for a, c, cap, s_ in zip(AXES, full, caps, short)}
-        counts.append(axis_counts(active_set_config({"active_set": {"max_iter": capped}}, base=cfg.effective), x, ref)[0])
+        counts.append(axis_counts(active_set_config({"active_set": {"max_iter": capped}}, base=cfg.effective), d, thetas)[0])
     counts = np.array(counts)
     per_iteration = (counts[1:-1] - counts[2:]).max(axis=0)
     final = counts[0] - counts[1]
