@@ -315,7 +315,7 @@ def main(argv=None) -> int:
              config=False)
     p.add_argument("--results", default="results/campaigns", metavar="DIR")
     p.add_argument("--kind", choices=CAMPAIGN_KINDS, help="only the campaigns of this controller kind (c: the flight "
-                                                          "profile, c10hz: at 10 Hz, nmpc)")
+                                                          "profile, c10hz: at 10 Hz, nmpc, mujoco: c against MuJoCo)")
     p = verb("plot", cmd_plot, "figures of SIL run directories; --design OUT: the terminal sets")
     p.add_argument("runs", nargs="*", help="run directories (trajectory.csv + metrics.json)")
     p.add_argument("--design", metavar="OUT")
