@@ -14,7 +14,7 @@ import weakref
 from pathlib import Path
 
 import numpy as np
-from quadmpc.codegen.config import load_config
+from quadmpc.codegen.config import AXES, load_config
 from quadmpc.firmware_sim.protocol import StepResult
 from quadmpc.firmware_sim.target.build import Firmware, build_plugin
 from quadmpc.firmware_sim.target.toolchain import MACHINE, QEMU, ensure_toolchain
@@ -23,6 +23,9 @@ from quadmpc.firmware_sim.target.toolchain import MACHINE, QEMU, ensure_toolchai
 CMD_INIT, CMD_ESTIMATOR, CMD_STEP, CMD_STACK, CMD_QUIT = 1, 2, 3, 4, 5
 STEP_REPLY = struct.Struct("<I4f4i4ifi4fI")      # firmware.c: CMD_STEP's reply
 PROFILE_MARKS = 10                  # per step: before, 4 axes x (before, after), after
+# The axes in the order the step solves them, the order of their marks: yaw first (x and y may work
+# in its heading), then x, y, z.
+STEP_ORDER = tuple((k + AXES.index("yaw")) % 4 for k in range(4))
 
 
 def _shutdown(proc: subprocess.Popen, fds: list, workdir: str) -> None:
@@ -156,7 +159,9 @@ class PILController:
             marks = [int(self._marks.readline()) for _ in range(PROFILE_MARKS if self.firmware.profiling else 2)]
             self.instructions = marks[-1] - marks[0]
             if self.firmware.profiling:
-                self.axis_instructions = [marks[2 + 2 * a] - marks[1 + 2 * a] for a in range(4)]
+                self.axis_instructions = [0] * 4        # in axis order (AXES)
+                for k, a in enumerate(STEP_ORDER):
+                    self.axis_instructions[a] = marks[2 + 2 * k] - marks[1 + 2 * k]
             time_us = self.instructions / self.cpu_hz * 1e6
         return StepResult(np.array(u, dtype=float), np.array(status, dtype=int),
                           np.array(iterations, dtype=int), float(d_hat), time_us,

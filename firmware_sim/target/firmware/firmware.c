@@ -202,8 +202,8 @@ __attribute__((noinline, noipa)) void pil_mark(void)
 }
 
 #ifdef QUAD_MPC_PROFILING
-/* The step calls this with event 0 before and 1 after each axis, in axis order; the host knows
- * that order, so the marker needs no arguments. */
+/* The step calls this with event 0 before and 1 after each axis, in the order it solves them (yaw,
+ * x, y, z); the host knows that order (qemu.STEP_ORDER), so the marker needs no arguments. */
 void quad_mpc_profile(int event, int axis)
 {
     (void)event;
