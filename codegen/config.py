@@ -67,7 +67,8 @@ class AxisConfig:
     state_max: tuple
     input_lo: float      # handout box of the subsystem input v
     input_hi: float
-    d_max: float         # largest abs(input disturbance) the target compensates; Xf leaves room for it
+    d_share: float       # the disturbance room as a share of the axis input box, min(-lo, hi)
+    d_max: float | None  # or as abs(input disturbance), input units; None: from d_share
 
     @property
     def Q_matrix(self) -> np.ndarray:
@@ -246,6 +247,7 @@ class Config:
 
 
 SHORTHAND = ("k_F", "k_M", "arm")     # [plant]'s plus-frame shorthand of the rotors
+ROOM = ("d_share", "d_max")            # an axis' disturbance room, either way
 
 
 def _merge_user(base: dict, over: dict) -> dict:
@@ -265,6 +267,17 @@ def _merge_user(base: dict, over: dict) -> dict:
         elif named and "k_F" not in base["plant"]:
             raise ConfigError(f"'plant.{named[0]}' is the plus-frame shorthand, and this vehicle is its "
                               "'plant.rotor' tables: change those")
+    axes = over.get("axes")
+    for name, axis in (axes.items() if isinstance(axes, dict) else ()):
+        given = [k for k in ROOM if isinstance(axis, dict) and k in axis]
+        if len(given) == 2:
+            raise ConfigError(f"'axes.{name}.d_share' and 'axes.{name}.d_max' are both given: give one")
+        if given and isinstance(base.get("axes", {}).get(name), dict):
+            # the one given replaces the other, so the effective config shows the room as given
+            base = copy.deepcopy(base)
+            other = ROOM[1 - ROOM.index(given[0])]
+            base["axes"][name].pop(other, None)
+            base["axes"][name].setdefault(given[0], axis[given[0]])
     return _merge(base, over, "")
 
 
@@ -338,12 +351,14 @@ def _axis(name: str, tree: dict) -> AxisConfig:
     if not lo < 0.0 < hi:
         raise ConfigError(f"'{path}.input_lo/input_hi' = [{lo}, {hi}] must contain hover (0) "
                           "strictly inside")
-    d_max = _number(tree, "d_max", path, lo=0.0)
-    if d_max >= min(-lo, hi):
-        raise ConfigError(f"'{path}.d_max' = {d_max!r} must leave room in the input box [{lo}, {hi}]: "
-                          f"allowed [0, {min(-lo, hi)})")
+    # the disturbance room: d_max in input units, or d_share of the box (the design checks either
+    # against the box it uses, the LP box being known only there)
+    d_max = _number(tree, "d_max", path, lo=0.0) if "d_max" in tree else None
+    d_share = _number(tree, "d_share", path, lo=0.0, hi=1.0) if d_max is None else math.nan
+    if d_share == 1.0:
+        raise ConfigError(f"'{path}.d_share' = 1.0 leaves no input to steer with: allowed [0, 1)")
     return AxisConfig(name, N, max_iter, reference_rate, tuple(map(tuple, Q.tolist())), R, state_min, state_max,
-                      lo, hi, d_max)
+                      lo, hi, d_share, d_max)
 
 
 def _active_set(tree: dict) -> ActiveSetConfig:

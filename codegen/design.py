@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .active_set import ActiveSetQp, active_set_qp
-from .config import AXES, Config, ConfigError
+from .config import AXES, Config, ConfigError, override
 from .estimator import Estimator, kalman_filter, output_observer
 from .input_box import InputBox, input_box
 from .invariant_set import InvariantSetResult, NotFinitelyDetermined, max_invariant_set
@@ -209,11 +209,42 @@ def _lqr(sub: Subsystem, Q: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarra
     return K, P, radius
 
 
+def disturbance_room(config: Config, name: str, lo: float, hi: float) -> float:
+    """d_max of axis `name`, input units: [axes] d_max, else d_share of the axis box [lo, hi] the design
+    uses (min(-lo, hi), rounded like every design number). A ConfigError naming the key, its value and
+    the largest workable one when the target would need the whole box to hold the disturbance."""
+    ac = config.axes[name]
+    room = min(-lo, hi)
+    if ac.d_max is None:
+        return float(round_sig(ac.d_share * room, config.round_digits))
+    if ac.d_max >= room:
+        source = "the LP box of 'design.input_box' = 'lp'" if config.input_box == "lp" else f"'axes.{name}.input_lo/input_hi'"
+        raise ConfigError(f"'axes.{name}.d_max' = {ac.d_max!r} leaves no input to steer with: the axis box is "
+                          f"[{lo:.6g}, {hi:.6g}] ({source}), so d_max must be below "
+                          f"{room:.6g}; e.g. d_share = 0.33 gives {round_sig(room / 3, 3):g} (or raise the box)")
+    return ac.d_max
+
+
+def _workable_Ts(config: Config, name: str) -> str:
+    """', e.g. 'design.Ts' = T' with the smallest T of a few steps of 1.5x above config.Ts at which
+    axis `name`'s terminal set is determined, else ''."""
+    for k in range(1, 7):
+        Ts = float(f"{config.Ts * 1.5 ** k:.2g}")
+        trial = override(config, {"design": {"Ts": Ts}})
+        ib = input_box(trial)
+        try:
+            _axis(trial, decompose(trial.plant, Ts)[name], float(ib.lo[name]), float(ib.hi[name]), np.zeros(4))
+        except ConfigError:
+            continue
+        return f", e.g. 'design.Ts' = {Ts:g}"
+    return ""
+
+
 def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarray) -> AxisDesign:
     ac = config.axes[sub.name]
     digits = config.round_digits
     est = _estimator(config, sub)
-    d_max = ac.d_max if est is not None else 0.0
+    d_max = disturbance_room(config, sub.name, lo, hi) if est is not None else 0.0
     Q = ac.Q_matrix
     K, P, radius = _lqr(sub, Q, ac.R)
     K, P = round_sig(K, digits), round_sig(P, digits)
@@ -226,6 +257,12 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarra
     margin = np.full(len(sub.states), config.osqp.angle_margin)
     if est is not None and est.kind == "kalman":
         margin = round_sig(margin + config.estimator.angle_margin_sigmas * est.posterior_sigma[:-1], digits)
+    tight = [j for j in range(len(sub.states)) if not smin[j] + margin[j] < 0.0 < smax[j] - margin[j]]
+    if tight:
+        j = tight[0]
+        raise ConfigError(f"'axes.{sub.name}.state_min/state_max'[{j}] = [{smin[j]:g}, {smax[j]:g}] ({sub.states[j]}) "
+                          f"leaves nothing inside the QP's margin of {margin[j]:.6g} ('osqp.angle_margin' plus "
+                          f"'estimator.angle_margin_sigmas' sigma of the estimate): widen it beyond +-{margin[j]:.3g}")
     # Xf inside the QP's (tightened) state box: the fallback's governed LQR keeps the estimate there
     X = box(smin + margin, smax - margin).intersect(
         Polytope(np.vstack((K, -K)), np.array([hi - tightening, -(lo + tightening)])))
@@ -234,8 +271,8 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarra
     except NotFinitelyDetermined as exc:
         raise ConfigError(f"'axes.{sub.name}.Q' / 'axes.{sub.name}.R' / 'design.Ts': the terminal set of axis "
                           f"{sub.name} cannot be computed ({exc}): its LQR closed loop is too slow (spectral "
-                          f"radius {radius:.6g} at Ts = {config.Ts} s); weight Q more against R, or raise "
-                          "Ts") from exc
+                          f"radius {radius:.6g} at Ts = {config.Ts:.6g} s); weight Q more against R, or raise "
+                          f"Ts{_workable_Ts(config, sub.name)}") from exc
     Hf, hf = round_sig(Xf.Xf.H, digits), round_sig(Xf.Xf.h, digits)
     Xf = InvariantSetResult(Polytope(Hf, hf), Xf.iterations, Xf.rows_before, Xf.rows_after, Xf.lp_count)
     weight = float(ac.R + (sub.B.T @ P @ sub.B)[0, 0])

@@ -40,6 +40,36 @@ def rotor_range(p, lo: dict, hi: dict) -> tuple[float, float]:
     return float(u.min()), float(u.max())
 
 
+def _corner_rows(p, us: np.ndarray, T: np.ndarray, yaw_lo: float, yaw_hi: float, z_lo: float):
+    """(A_ub, b_ub) of the LP box in (a, z_hi): every corner's rotors within [u_min, u_max]."""
+    rows, rhs = [], []
+    for sx, sy, z_is_hi, yaw in itertools.product((-1, 1), (-1, 1), (False, True), (yaw_lo, yaw_hi)):
+        for r in range(4):
+            # rotor r = us + T[r,x] sx a + T[r,y] sy a + T[r,z] (z_hi or z_lo) + T[r,yaw] yaw
+            coef = np.array([T[r, 0] * sx + T[r, 1] * sy, T[r, 2] if z_is_hi else 0.0])
+            const = us[r] + (0.0 if z_is_hi else T[r, 2] * z_lo) + T[r, 3] * yaw
+            rows += [coef, -coef]
+            rhs += [p.u_max - const, const - p.u_min]
+    return np.array(rows), np.array(rhs)
+
+
+def _widest_xy(A_ub: np.ndarray, b_ub: np.ndarray):
+    """The first LP: the widest x/y half-width a (z_hi >= 0 free)."""
+    return linprog([-1.0, 0.0], A_ub=A_ub, b_ub=b_ub, bounds=[(0, None), (0, None)], method="highs")
+
+
+def _workable(p, us, T, yaw_lo: float, yaw_hi: float, z_lo: float) -> str:
+    """What would work when the yaw box and z's lower bound leave no LP box: the same bounds scaled
+    down by the largest of a few round factors that leaves x/y a box at least as wide as yaw's."""
+    for share in (0.75, 0.5, 0.4, 0.3, 0.2, 0.15, 0.1, 0.05, 0.02, 0.01):
+        lo, hi, z = (float(f"{share * b:.2g}") for b in (yaw_lo, yaw_hi, z_lo))
+        res = _widest_xy(*_corner_rows(p, us, T, lo, hi, z))
+        if res.status == 0 and res.x[0] >= min(-lo, hi):
+            return (f"e.g. 'axes.yaw.input_lo/input_hi' = [{lo:g}, {hi:g}] and 'axes.z.input_lo' = {z:g} leave "
+                    f"x/y +-{res.x[0]:.3g}")
+    return "no scaled-down yaw box and z bound leave x/y room either: check the rotors' k_F against the mass"
+
+
 def lp_box(config: Config) -> tuple[dict, dict]:
     """SPEC §2's LP box: maximize the x/y half-width a, then z's upper bound, corners admissible.
 
@@ -50,20 +80,13 @@ def lp_box(config: Config) -> tuple[dict, dict]:
     us, T = hover_input(p), _patterns(p)
     yaw_lo, yaw_hi = config.axes["yaw"].input_lo, config.axes["yaw"].input_hi
     z_lo = config.axes["z"].input_lo
-    rows, rhs = [], []
-    for sx, sy, z_is_hi, yaw in itertools.product((-1, 1), (-1, 1), (False, True), (yaw_lo, yaw_hi)):
-        for r in range(4):
-            # rotor r = us + T[r,x] sx a + T[r,y] sy a + T[r,z] (z_hi or z_lo) + T[r,yaw] yaw
-            coef = np.array([T[r, 0] * sx + T[r, 1] * sy, T[r, 2] if z_is_hi else 0.0])
-            const = us[r] + (0.0 if z_is_hi else T[r, 2] * z_lo) + T[r, 3] * yaw
-            rows += [coef, -coef]
-            rhs += [p.u_max - const, const - p.u_min]
-    A_ub, b_ub = np.array(rows), np.array(rhs)
-    first = linprog([-1.0, 0.0], A_ub=A_ub, b_ub=b_ub, bounds=[(0, None), (0, None)], method="highs")
+    A_ub, b_ub = _corner_rows(p, us, T, yaw_lo, yaw_hi, z_lo)
+    first = _widest_xy(A_ub, b_ub)
     if first.status != 0:
         raise ConfigError(f"'design.input_box' = 'lp': no box keeps every rotor in ['plant.u_min', "
-                          f"'plant.u_max'] = [{p.u_min}, {p.u_max}] with the yaw box 'axes.yaw.input_lo/"
-                          f"input_hi' = [{yaw_lo}, {yaw_hi}] and z's lower bound 'axes.z.input_lo' = {z_lo}")
+                          f"'plant.u_max'] = [{p.u_min}, {p.u_max}] (hover at {', '.join(f'{u:.3g}' for u in us)}) "
+                          f"with the yaw box 'axes.yaw.input_lo/input_hi' = [{yaw_lo}, {yaw_hi}] and z's lower "
+                          f"bound 'axes.z.input_lo' = {z_lo}; {_workable(p, us, T, yaw_lo, yaw_hi, z_lo)}")
     a = first.x[0]
     second = linprog([0.0, -1.0], A_ub=A_ub, b_ub=b_ub, bounds=[(a, a), (0, None)], method="highs")
     if second.status != 0:
