@@ -606,23 +606,37 @@ def override(config: Config, overrides: dict) -> Config:
     return _build(_merge_user(config.effective, overrides))
 
 
+def _user_trees(path: Path, seen: tuple) -> list:
+    """The trees of the config file at `path`, after those of the config it `extends` (a built-in's
+    name, or a path relative to it), in the order they apply."""
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: 'extends' comes back to itself ({' -> '.join(map(str, seen + (path,)))})")
+    try:
+        with open(path, "rb") as f:
+            user = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
+    mjcf = user.get("plant", {}).get("mjcf") if isinstance(user.get("plant"), dict) else None
+    if isinstance(mjcf, str) and mjcf:
+        # a user's MJCF sits beside the config that names it
+        user["plant"]["mjcf"] = str((path.parent / mjcf).resolve())
+    base = user.pop("extends", None)
+    if base is None:
+        return [user]
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: 'extends' must name a config (a built-in's name or a file), got {base!r}")
+    near = path.parent / base
+    return _user_trees(near if near.is_file() else config_path(base), seen + (path.resolve(),)) + [user]
+
+
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
-    """Effective config: defaults, then the TOML file at `path` (or a built-in config's name), then
-    `overrides` (a dict tree)."""
+    """Effective config: defaults, then the TOML file at `path` (or a built-in config's name) after
+    the config it `extends`, if any, then `overrides` (a dict tree)."""
     with open(DEFAULT_CONFIG, "rb") as f:
         tree = tomllib.load(f)
     if path is not None:
-        path = config_path(path)
-        try:
-            with open(path, "rb") as f:
-                user = tomllib.load(f)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML ({exc})") from exc
-        mjcf = user.get("plant", {}).get("mjcf") if isinstance(user.get("plant"), dict) else None
-        if isinstance(mjcf, str) and mjcf:
-            # a user's MJCF sits beside the config that names it
-            user["plant"]["mjcf"] = str((path.parent / mjcf).resolve())
-        tree = _merge_user(tree, user)
+        for user in _user_trees(config_path(path), ()):
+            tree = _merge_user(tree, user)
     if overrides:
         tree = _merge_user(tree, overrides)
     return _build(tree)

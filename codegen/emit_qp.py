@@ -20,10 +20,21 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
+# the C type of the sparse rows' column indices: one byte while every matrix has at most 256 columns
+# (the seed's QPs: 113), two for the long terminal sets of fast sample times (100 Hz: 345)
+COLUMN_TYPES = ((256, "unsigned char"), (65536, "unsigned short"))
+
+
+def column_type(columns: int) -> str:
+    """The smallest C type of COLUMN_TYPES that indexes `columns` columns."""
+    for most, ctype in COLUMN_TYPES:
+        if columns <= most:
+            return ctype
+    raise ValueError(f"{columns} columns: more than the sparse rows can index")
+
+
 def _sparse(A: np.ndarray, name: str, real: str) -> dict:
     """A matrix by rows, sparse: {name}row (offsets), {name}col, {name}val (one line a row), {name}nnz."""
-    if A.shape[1] > 256:
-        raise ValueError(f"{A.shape[1]} columns: the sparse rows index columns with one byte")
     cols = [np.flatnonzero(row) for row in A]
     rows = np.concatenate(([0], np.cumsum([len(c) for c in cols])))
     return {f"{name}row": [str(v) for v in rows], f"{name}nnz": int(rows[-1]),
@@ -64,6 +75,7 @@ def qp_context(d: Design, real: str) -> dict:
     axes = [_axis_context(d, a, real) for a in AXES]
     tol = d.config.active_set.tolerances[real]
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),
+                col_type=column_type(max(max(a["nz"], a["nc"]) for a in axes)),
                 max_nc=max(a["nc"] for a in axes), max_nt=max(a["nt"] for a in axes), primal_tol=c_number(tol.primal, real),
                 final_tol=c_number(tol.final, real),
                 dual_tol=c_number(tol.dual, real), pivot_tol=c_number(tol.pivot, real),
