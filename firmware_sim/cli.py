@@ -231,6 +231,11 @@ def cmd_target(args) -> int:
     if args.table:
         print(target_table(read_json(results_dir() / "target.json") or {}, parts))
         return 0
+    if args.config is not None:
+        from quadmpc.firmware_sim.target.measure import measure_config
+        name, result = measure_config(args.config)
+        print_report({name: result})
+        return 0
     results = measure(parts=parts)
     print_report({p: results[p] for p in parts})     # results/target.json keeps the other parts' last runs
     return 0
@@ -315,7 +320,8 @@ def main(argv=None) -> int:
              config=False)
     p.add_argument("--results", default="results/campaigns", metavar="DIR")
     p.add_argument("--kind", choices=CAMPAIGN_KINDS, help="only the campaigns of this controller kind (c: the flight "
-                                                          "profile, c10hz: at 10 Hz, nmpc, mujoco: c against MuJoCo)")
+                                                          "profile, c10hz: at 10 Hz, nmpc, mujoco: c against MuJoCo, "
+                                                          "crazyflie, x500: the presets)")
     p = verb("plot", cmd_plot, "figures of SIL run directories; --design OUT: the terminal sets")
     p.add_argument("runs", nargs="*", help="run directories (trajectory.csv + metrics.json)")
     p.add_argument("--design", metavar="OUT")
@@ -335,6 +341,9 @@ def main(argv=None) -> int:
                                                "linear_active_set_10hz (default: all)")
     p.add_argument("--table", action="store_true", help="print the parts' Markdown table from results/target.json, "
                                                         "measuring nothing")
+    p.add_argument("--config", help="measure this config's linear MPC with the active-set solver instead of the "
+                                    "parts (a built-in's name, e.g. crazyflie, or a file); kept in "
+                                    "results/target.json as linear_active_set_NAME")
     p = verb("fuzz", cmd_fuzz, "libFuzzer on the generated C (clang from Debian, needs root to install)",
              config=False)
     p.add_argument("--seconds", type=float, default=300, help="fuzzing time of all targets together")

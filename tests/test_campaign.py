@@ -32,12 +32,14 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
     assert sorted(SPEC_CAMPAIGNS) == sorted(p.stem for p in CAMPAIGNS.glob("*.toml"))
     for name in SPEC_CAMPAIGNS:
         c = load_campaign(name)
-        kind = name.rsplit("_", 1)[1]          # c, c10hz (the flight profile at 10 Hz), nmpc, or mujoco (c on MuJoCo)
+        # c, c10hz (the flight profile at 10 Hz), nmpc, mujoco (c on MuJoCo), or a preset (c flying it)
+        kind = name.rsplit("_", 1)[1]
         assert c.name == name and c.runs == 1000
-        assert c.controller == {"c10hz": "c", "mujoco": "c"}.get(kind, kind)
+        assert c.controller == ("nmpc" if kind == "nmpc" else "c")
         assert c.plant == ("mujoco" if kind == "mujoco" else "rigid")
-        if kind == "mujoco":
-            assert "nominal" in name and c.config.hash == load_config("flight").hash
+        if kind in ("mujoco", "crazyflie", "x500"):
+            assert "nominal" in name
+            assert c.config.hash == load_config("flight" if kind == "mujoco" else kind).hash
         if kind == "c10hz":
             assert c.config.Ts == 0.1 and c.config.hash == load_config("delay_10hz" if "delay" in name else "flight_10hz").hash
         d = c.dispersion

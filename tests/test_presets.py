@@ -29,17 +29,21 @@ def designs():
 
 
 def test_the_presets_hover_where_their_comments_say():
-    """Hover m g / (4 k_F) of each, and the LP boxes the comments give: the Crazyflie's +-0.0957 with
-    its boxes, +-0.0207 with the seed's yaw box and z bound; the x500's x/y +-0.096, z up to 0.116."""
+    """Hover m g / (4 k_F) of each, and the boxes the comments give: the Crazyflie's LP box +-0.0957
+    with its boxes, +-0.0207 with the seed's yaw box and z bound; the x500's LP box (x/y +-0.121, z up
+    to 0.066, room 0.049) and its own (rotors within [0.122, 0.992], z room 0.135)."""
     cf, x5 = load_config("crazyflie"), load_config("x500")
     assert hover_input(cf.plant) == pytest.approx([0.027 * 9.81 / 0.6] * 4, rel=1e-12)
     assert hover_input(x5.plant) == pytest.approx([2.0643 * 9.81 / (4 * 8.54858)] * 4, rel=1e-12)
     assert input_box(cf).hi["x"] == pytest.approx((0.027 * 9.81 / 0.6 - 0.15 - 0.1) / 2, rel=1e-9)
     seed_boxes = load_config("crazyflie", {"axes": {"yaw": {"input_lo": -0.2, "input_hi": 0.2}, "z": {"input_lo": -0.2}}})
     assert input_box(seed_boxes).hi["x"] == pytest.approx(0.0207, abs=5e-5)
+    lp = input_box(load_config("x500", {"design": {"input_box": "lp"}}))
+    assert lp.hi["x"] == pytest.approx(0.121, abs=5e-4) and lp.hi["z"] == pytest.approx(0.066, abs=5e-4)
+    assert design(load_config("x500", {"design": {"input_box": "lp"}})).axes["z"].d_max == pytest.approx(0.049, abs=5e-4)
     box = input_box(x5)
-    assert box.hi["x"] == pytest.approx(0.096, abs=5e-4) and box.hi["z"] == pytest.approx(0.116, abs=5e-4)
-    assert 1.0 - 1e-12 <= box.rotor_max <= 1.0 + 1e-12 and box.rotor_min >= -1e-12
+    assert (box.rotor_min, box.rotor_max) == pytest.approx((0.122, 0.992), abs=5e-4)
+    assert design(x5).axes["z"].d_max == pytest.approx(0.135, rel=1e-12)
     assert cf.target.budget_instructions == 840e3 and cf.Ts == 0.01 and x5.Ts == 0.02
 
 

@@ -84,11 +84,12 @@ from tqdm import tqdm
 # on T1 and P1, then each stress level on T1, each for the linear C (c: the flight profile; c10hz: the
 # same at 10 Hz, configs/flight_10hz.toml) and the NMPC; and the nominal levels of c flown against
 # MuJoCo (mujoco: the independent engine, where it agrees with the rigid-body plant).
-CAMPAIGN_KINDS = ("c", "c10hz", "nmpc", "mujoco")
+CAMPAIGN_KINDS = ("c", "c10hz", "nmpc", "mujoco", "crazyflie", "x500")
+NOMINAL_ONLY = ("mujoco", "crazyflie", "x500")    # kinds flown at the nominal levels only (MuJoCo, the presets)
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",
     "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in CAMPAIGN_KINDS
-    if kind != "mujoco" or level.endswith("_nominal"))
+    if kind not in NOMINAL_ONLY or level.endswith("_nominal"))
 CAMPAIGN_CONTROLLERS = tuple(k for k in CONTROLLERS if k != "pil")
 REALS = ("float", "double")
 _TOP_KEYS = ("name", "scenario", "controller", "real", "config", "plant", "duration_s", "runs", "seed",

@@ -12,7 +12,8 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-from quadmpc.codegen.config import AXES, load_config, uniform_caps
+from quadmpc.codegen.config import AXES, config_path, load_config, uniform_caps
+from quadmpc.codegen.resources import CONFIGS
 from quadmpc.codegen.design import design
 from quadmpc.codegen.emit_nmpc import generate_nmpc, real_cflags
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
@@ -505,7 +506,7 @@ def measure_linear_active_set(config: str = "flight") -> dict:
         stack_used, _ = stack_probe(pil)
     fp = footprint(fw, stack_used)
     every = np.concatenate(steps)
-    result = {"config": f"configs/{config}.toml",
+    result = {"config": str(config_path(config).relative_to(CONFIGS.parent)) if config_path(config).is_relative_to(CONFIGS) else str(config),
               "machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
                          f"{version([QEMU, '--version'])}", "cflags": list(fw.cflags),
               "budget": cfg.target.budget_instructions, "ram_budget_bytes": cfg.target.ram_bytes,
@@ -524,6 +525,23 @@ def measure_linear_active_set(config: str = "flight") -> dict:
     return result
 
 
+def measure_config(config: str) -> tuple[str, dict]:
+    """measure_linear_active_set of another config (a built-in's name or a file), kept in
+    results/target.json as linear_active_set_STEM: (that key, its result)."""
+    name = f"linear_active_set_{config_path(config).stem}"
+    return name, _keep({name: measure_linear_active_set(config)})[name]
+
+
+def _keep(parts: dict, out: Path | None = None) -> dict:
+    """results/target.json (or `out`) with `parts` replaced, the others as they were; written back."""
+    out = out or results_dir() / "target.json"
+    results = json.loads(out.read_text()) if out.exists() else {}
+    results.update(parts)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1) + "\n")
+    return results
+
+
 MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_set": measure_linear_active_set,
                 "linear_active_set_10hz": partial(measure_linear_active_set, "flight_10hz")}
 
@@ -531,10 +549,4 @@ MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_s
 def measure(out: Path | None = None, parts=tuple(MEASUREMENTS)) -> dict:
     """Everything `make target` reports (see the module docstring), {"linear": ..., "nmpc": ...};
     writes `out`, where the parts not measured this time keep their previous values."""
-    out = out or results_dir() / "target.json"
-    results = json.loads(out.read_text()) if out.exists() else {}
-    for part in parts:
-        results[part] = MEASUREMENTS[part]()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=1) + "\n")
-    return results
+    return _keep({part: MEASUREMENTS[part]() for part in parts}, out)

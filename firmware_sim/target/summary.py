@@ -8,9 +8,8 @@ def print_report(results: dict) -> None:
         print_linear_report(results["linear"])
     if "nmpc" in results:
         print_nmpc_report(results["nmpc"])
-    for part in ("linear_active_set", "linear_active_set_10hz"):
-        if part in results:
-            print_linear_active_set_report(results[part])
+    for part in sorted(p for p in results if p.startswith("linear_active_set")):   # the profiles, presets
+        print_linear_active_set_report(results[part])
 
 
 def print_linear_active_set_report(r: dict) -> None:
