@@ -228,11 +228,13 @@ def cmd_target(args) -> int:
         print(f"quadmpc target: --parts {args.parts!r}: unknown {', '.join(unknown)}; allowed: "
               f"{', '.join(MEASUREMENTS)}", file=sys.stderr)
         return 2
+    if args.config is not None:
+        from quadmpc.firmware_sim.target.measure import config_part, measure_config
+        parts = (config_part(args.config),)
     if args.table:
         print(target_table(read_json(results_dir() / "target.json") or {}, parts))
         return 0
     if args.config is not None:
-        from quadmpc.firmware_sim.target.measure import measure_config
         name, result = measure_config(args.config)
         print_report({name: result})
         return 0

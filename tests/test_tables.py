@@ -79,17 +79,24 @@ TARGET = {
                  iteration_cost={"every_step_at_default_cap_max": 3.9e6},
                  scenarios={"n1_x": {"parity_vs_host_float": {"max_abs_du": 3.6e-7}}}),
     "linear_active_set": _active_set("configs/flight.toml", 87e3, 430e3, 1.45e6, 286, 19.5),
-    "linear_active_set_10hz": _active_set("configs/flight_10hz.toml", 94e3, 160e3, 1.42e6, 456, 20.5)}
+    "linear_active_set_10hz": _active_set("configs/flight_10hz.toml", 94e3, 160e3, 1.42e6, 456, 20.5),
+    "linear_active_set_x500": _active_set("configs/x500.toml", 114e3, 310e3, 1.08e6, 953, 24.3)}
 
-RESULTS = {"demo/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
+RESULTS = {"demo/t1_x/metrics.json": METRICS, "demo_crazyflie/t1_x/metrics.json": METRICS,
+           "demo_x500/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
            "campaigns/t1_gust_c10hz/summary.json": SUMMARY, "campaigns/t1_gust_nmpc/summary.json": SUMMARY,
            "campaigns/t1_nominal_mujoco/summary.json": SUMMARY,
            "bench_qp.json": BENCH_QP, "bench_linear.json": BENCH_LINEAR, "bench_nmpc.json": BENCH_NMPC,
            "bench_peers.json": BENCH_PEERS, "target.json": TARGET}
 
 # a row each command prints from the results above: the table is built from the data
+DEMO_ROW = "| t1_x | 5.4 / 0.0 / 0.0 / – | 0.03 | 0.0000 / 0.0324 | 0.4674 / 0.9341 | 40 / 1778 / 2437 | 1 |"
 ROWS = {
-    "quadmpc demo --table": "| t1_x | 5.4 / 0.0 / 0.0 / – | 0.03 | 0.0000 / 0.0324 | 0.4674 / 0.9341 | 40 / 1778 / 2437 | 1 |",
+    "quadmpc demo --table": DEMO_ROW,
+    "quadmpc demo --table --out results/demo_crazyflie": DEMO_ROW,
+    "quadmpc demo --table --out results/demo_x500": DEMO_ROW,
+    "quadmpc target --table --config x500": "| linear_active_set_x500 | configs/x500.toml | 114 k / 310 k | 1.08 M | "
+                                            "953.0 kB | 24.3 kB | 0 |",
     "quadmpc campaign-table --kind c": "| t1_nominal_c | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
                                        "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind c10hz": "| t1_gust_c10hz | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "

@@ -217,11 +217,16 @@ def target_table(results: dict, parts) -> str:
         if r is None:
             rows.append([part, f"not run: `quadmpc target --parts {part}`"] + [""] * 5)
             continue
+        if not r.get("links", True):
+            over = ", ".join(f"{region} by {kilobytes(b)}" for region, b in r["overflow_bytes"].items())
+            rows.append([part, r["config"], "does not link", "", f"overflows {over}", "", ""])
+            continue
         config, at_cap, du = _target_row(part, r)
         ins = r["instructions_per_step"]
         rows.append([part, config, f"{count(ins['median'])} / {count(ins['max'])}", count(at_cap),
                      kilobytes(r["flash_bytes"]), kilobytes(r["ram_bytes"]), "0" if du == 0 else f"{du:.1e}"])
-    budget = next((r for r in results.values() if "ram_budget_bytes" in r), None)
+    budget = next((results[p] for p in parts if "ram_budget_bytes" in results.get(p, {})),
+                  next((r for r in results.values() if "ram_budget_bytes" in r), None))
     title = ("" if budget is None else f"The Cortex-M4F in QEMU, float builds; the [target] budget: "
              f"{count(budget['budget'])} instructions per step, {kilobytes(budget['ram_budget_bytes'])} of RAM:\n\n")
     return title + markdown(["part", "config", "instructions per step median / max", "every solve at its cap",

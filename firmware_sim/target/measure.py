@@ -495,7 +495,13 @@ def measure_linear_active_set(config: str = "flight") -> dict:
     d = design(cfg)
     gen = generated_dir(cfg, "float")
     host = CController(gen)
-    fw = build_firmware(gen)
+    label = _config_label(config)
+    try:
+        fw = build_firmware(gen)
+    except LinkOverflow as e:       # an image the flight controller cannot hold: say by how much
+        return {"config": label, "links": False, "overflow_bytes": e.overflow,
+                "qp_rows": {a: d.axes[a].active_set.nc for a in AXES},
+                "budget": cfg.target.budget_instructions, "ram_budget_bytes": cfg.target.ram_bytes}
     steps, iters, par = [], [], {}
     with PILController(fw, count_instructions=True) as pil:
         for name in RECORDED:
@@ -506,7 +512,7 @@ def measure_linear_active_set(config: str = "flight") -> dict:
         stack_used, _ = stack_probe(pil)
     fp = footprint(fw, stack_used)
     every = np.concatenate(steps)
-    result = {"config": str(config_path(config).relative_to(CONFIGS.parent)) if config_path(config).is_relative_to(CONFIGS) else str(config),
+    result = {"config": label, "links": True,
               "machine": f"{QEMU} -M {MACHINE} (STM32F405: Cortex-M4F, 1 MB flash, 128 kB SRAM), "
                          f"{version([QEMU, '--version'])}", "cflags": list(fw.cflags),
               "budget": cfg.target.budget_instructions, "ram_budget_bytes": cfg.target.ram_bytes,
@@ -525,10 +531,21 @@ def measure_linear_active_set(config: str = "flight") -> dict:
     return result
 
 
+def _config_label(config: str) -> str:
+    """configs/NAME.toml for a built-in config, else the file as given."""
+    path = config_path(config)
+    return str(path.relative_to(CONFIGS.parent)) if path.is_relative_to(CONFIGS) else str(config)
+
+
+def config_part(config: str) -> str:
+    """The key of `config`'s measurement in results/target.json: linear_active_set_STEM."""
+    return f"linear_active_set_{config_path(config).stem}"
+
+
 def measure_config(config: str) -> tuple[str, dict]:
     """measure_linear_active_set of another config (a built-in's name or a file), kept in
     results/target.json as linear_active_set_STEM: (that key, its result)."""
-    name = f"linear_active_set_{config_path(config).stem}"
+    name = config_part(config)
     return name, _keep({name: measure_linear_active_set(config)})[name]
 
 

@@ -14,6 +14,10 @@ def print_report(results: dict) -> None:
 
 def print_linear_active_set_report(r: dict) -> None:
     """The numbers of measure_linear_active_set() as a short table."""
+    if not r.get("links", True):
+        print(f"linear MPC, dual active-set solver ({r['config']}): does not link, overflow {r['overflow_bytes']} B "
+              f"(QP rows {r['qp_rows']})")
+        return
     ins = r["instructions_per_step"]
     print(f"linear MPC, dual active-set solver ({r['config']}): flash {r['flash_bytes']} B, RAM {r['ram_bytes']} B "
           f"(budget {r['ram_budget_bytes']} B)")
