@@ -20,21 +20,17 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
-# the C type of the sparse rows' column indices: one byte while every matrix has at most 256 columns
-# (the seed's QPs: 113), two for the long terminal sets of fast sample times (100 Hz: 345)
-COLUMN_TYPES = ((256, "unsigned char"), (65536, "unsigned short"))
-
-
-def column_type(columns: int) -> str:
-    """The smallest C type of COLUMN_TYPES that indexes `columns` columns."""
-    for most, ctype in COLUMN_TYPES:
-        if columns <= most:
-            return ctype
-    raise ValueError(f"{columns} columns: more than the sparse rows can index")
+# Past this many rows the Gram matrix is kept once, its lower triangle packed by rows, instead of
+# dense and again as sparse rows: a 100 Hz terminal set gives the x/y QPs 345 rows, whose dense and
+# sparse Gram matrices (0.48 + 0.64 MB in float) would not fit a flight controller's 1 MB of flash;
+# packed they take 0.24 MB. Below it the sparse rows (one-byte columns) skip G's zeros.
+PACKED_ABOVE = 256
 
 
 def _sparse(A: np.ndarray, name: str, real: str) -> dict:
     """A matrix by rows, sparse: {name}row (offsets), {name}col, {name}val (one line a row), {name}nnz."""
+    if A.shape[1] > 256:
+        raise ValueError(f"{A.shape[1]} columns: the sparse rows index columns with one byte")
     cols = [np.flatnonzero(row) for row in A]
     rows = np.concatenate(([0], np.cumsum([len(c) for c in cols])))
     return {f"{name}row": [str(v) for v in rows], f"{name}nnz": int(rows[-1]),
@@ -51,9 +47,10 @@ def _two_parts(vectors: dict, real: str) -> dict:
     return parts
 
 
-def _axis_context(d: Design, a: str, real: str) -> dict:
+def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
     """One axis' data; what the final check reads in two parts (split: hi as the real type
-    rounds it, lo the rest), the lo arrays named with _lo (mlo: M's values)."""
+    rounds it, lo the rest), the lo arrays named with _lo (mlo: M's values). packed: G as its lower
+    triangle by rows (G, no sparse g rows), else dense (G) and as sparse rows (g)."""
     q = d.axes[a].active_set
     ecol = np.flatnonzero(np.any(q.E != 0, axis=0))      # the other parameters move no bound
     E_hi, E_lo = split(q.E[:, ecol].T, real)
@@ -63,19 +60,22 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
     g = d.axes[a].degraded                        # only its bounds and cold set differ (codegen.design)
     degraded = None if g is None else dict(**_two_parts({"el": g.el, "eu": g.eu}, real),
                                             cold=[str(int(s)) for s in g.cold])
-    return dict(**_sparse(M_hi, "m", real), **_sparse(q.G, "g", real), **parts, mlo=mlo, name=a, ne=len(ecol),
+    gram = {} if packed else _sparse(q.G, "g", real)
+    rows = [q.G[i, :i + 1] for i in range(q.nc)] if packed else q.G
+    return dict(**_sparse(M_hi, "m", real), **gram, **parts, mlo=mlo, name=a, ne=len(ecol),
                 degraded=degraded,
                 ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
-                G=[", ".join(_numbers(row, real)) for row in q.G],
+                G=[", ".join(_numbers(row, real)) for row in rows], G_size=sum(len(r) for r in rows),
                 E=[", ".join(_numbers(col, real)) for col in E_hi], E_lo=[", ".join(_numbers(col, real)) for col in E_lo],
                 cold=[str(int(s)) for s in q.cold])
 
 
 def qp_context(d: Design, real: str) -> dict:
-    axes = [_axis_context(d, a, real) for a in AXES]
+    packed = max(d.axes[a].active_set.nc for a in AXES) > PACKED_ABOVE
+    axes = [_axis_context(d, a, real, packed) for a in AXES]
     tol = d.config.active_set.tolerances[real]
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),
-                col_type=column_type(max(max(a["nz"], a["nc"]) for a in axes)),
+                packed=packed,
                 max_nc=max(a["nc"] for a in axes), max_nt=max(a["nt"] for a in axes), primal_tol=c_number(tol.primal, real),
                 final_tol=c_number(tol.final, real),
                 dual_tol=c_number(tol.dual, real), pivot_tol=c_number(tol.pivot, real),

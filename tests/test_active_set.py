@@ -382,3 +382,29 @@ def test_generated_c_compiles_clean_and_uses_no_heap(as_trees, which, tmp_path):
     undefined = subprocess.run(["nm", "-u", str(tmp_path / "all.o")], check=True, capture_output=True, text=True).stdout
     assert {line.split()[-1] for line in undefined.splitlines() if line.strip()} <= {
         "memset", "memcpy", "fmodf", "fmod", "fabsf", "fabs", "sqrtf", "sqrt", "fmaf", "fma"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_the_packed_gram_of_long_qps_takes_the_twins_steps(real):
+    """Past 256 rows (the Crazyflie preset's 100 Hz terminal sets give its x/y QPs 345) the C keeps
+    each Gram matrix once, its lower triangle packed by rows (the dense and sparse copies would not
+    fit 1 MB of flash): the same statuses, iterations, working sets and plans as the twin, which
+    reads the full matrix, bit for bit, cold and warm (a few samples: the twin's loops are slow)."""
+    d = design(bench_qp.uncapped_config(load_config("crazyflie").effective))
+    gen = generated_dir(d.config, real)
+    data = (gen / "quad_qp_data.c").read_text()
+    assert "lower triangle by rows" in data and "_grow" not in data
+    assert max(d.axes[a].active_set.nc for a in AXES) > 256
+    c = ActiveSetC(gen)
+    for axis in ("x", "yaw"):
+        aq, qp = d.axes[axis].active_set, d.axes[axis].qp
+        theta, _, _ = FeasibleSampler(d, axis, seed=3).sample(8)
+        cold = c.solve(axis, theta)
+        warm = np.roll([qp.shift(np.zeros(qp.nz), s)[1] for s in cold["set"]], 1, axis=0)
+        for w, r in ((None, cold), (warm, c.solve(axis, theta, warm))):
+            assert (r["status"] == st.SOLVED).all()
+            for i, t in enumerate(theta):
+                sol = twin.solve(aq, t, None if w is None else w[i], real=real)
+                assert (sol.status, sol.iterations) == (r["status"][i], r["iterations"][i])
+                assert (sol.signs == r["set"][i]).all() and sol.z0 == r["z0"][i] and (sol.z == r["z"][i]).all()
