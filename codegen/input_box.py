@@ -40,6 +40,9 @@ def rotor_range(p, lo: dict, hi: dict) -> tuple[float, float]:
     return float(u.min()), float(u.max())
 
 
+ROOM = 1e-9        # an LP bound not this far from hover leaves its axis no room (x/y, or z no way up)
+
+
 def _corner_rows(p, us: np.ndarray, T: np.ndarray, yaw_lo: float, yaw_hi: float, z_lo: float):
     """(A_ub, b_ub) of the LP box in (a, z_hi): every corner's rotors within [u_min, u_max]."""
     rows, rhs = [], []
@@ -82,8 +85,8 @@ def lp_box(config: Config) -> tuple[dict, dict]:
     z_lo = config.axes["z"].input_lo
     A_ub, b_ub = _corner_rows(p, us, T, yaw_lo, yaw_hi, z_lo)
     first = _widest_xy(A_ub, b_ub)
-    if first.status != 0:
-        raise ConfigError(f"'design.input_box' = 'lp': no box keeps every rotor in ['plant.u_min', "
+    if first.status != 0 or not first.x[0] > ROOM:
+        raise ConfigError(f"'design.input_box' = 'lp': no box with room for x/y keeps every rotor in ['plant.u_min', "
                           f"'plant.u_max'] = [{p.u_min}, {p.u_max}] (hover at {', '.join(f'{u:.3g}' for u in us)}) "
                           f"with the yaw box 'axes.yaw.input_lo/input_hi' = [{yaw_lo}, {yaw_hi}] and z's lower "
                           f"bound 'axes.z.input_lo' = {z_lo}; {_workable(p, us, T, yaw_lo, yaw_hi, z_lo)}")
@@ -92,6 +95,14 @@ def lp_box(config: Config) -> tuple[dict, dict]:
     if second.status != 0:
         raise ConfigError(f"'design.input_box' = 'lp': no admissible z upper bound ({second.message})")
     z_hi = second.x[1]
+    if not z_hi > ROOM:
+        # the rotors' room above hover binds: x/y took all of it, and z could never climb
+        half = linprog([0.0, -1.0], A_ub=A_ub, b_ub=b_ub, bounds=[(a / 2, a / 2), (0, None)], method="highs").x[1]
+        xy, z = (float(f"{v:.2g}") for v in (a / 2, 0.95 * half))
+        raise ConfigError(f"'design.input_box' = 'lp': the x/y box +-{a:.3g} leaves z no room above hover (the "
+                          f"rotors hover at {', '.join(f'{u:.3g}' for u in us)} of [{p.u_min}, {p.u_max}], and the "
+                          f"room above binds); e.g. 'design.input_box' = 'handout' with 'axes.x/y.input_lo/input_hi' "
+                          f"= [{-xy:g}, {xy:g}] and 'axes.z.input_hi' = {z:g}")
     lo = {"x": -a, "y": -a, "z": z_lo, "yaw": yaw_lo}
     hi = {"x": a, "y": a, "z": z_hi, "yaw": yaw_hi}
     return lo, hi

@@ -162,6 +162,7 @@ def test_any_vehicle_designs_or_says_what_would_work(overrides):
     for ax in d.axes.values():
         assert_invariant(ax)
         assert_admissible_and_bounded(ax)
+        assert ax.Xf.Xf.h.min() > 0, f"axis {ax.name}: the target sits on the terminal set's boundary"
 
 
 CRAZYFLIE_LIKE = {"plant": {"mass": 0.030, "inertia": [1.4e-5, 1.4e-5, 2.2e-5], "k_F": 0.15, "k_M": 9e-4,
@@ -209,3 +210,18 @@ def test_a_state_box_inside_the_margin_is_a_config_error():
     with pytest.raises(ConfigError, match=r"'axes\.x\.state_min/state_max'\[1\] = \[-0\.001, 0\.035\] \(pitch\) "
                                           r"leaves nothing inside the QP's margin"):
         design(load_config(overrides={"axes": {"x": {"state_min": [-np.inf, -0.001, -np.inf, -np.inf]}}}))
+
+
+def test_an_lp_box_that_leaves_z_no_way_up_is_a_config_error():
+    """A vehicle hovering at 0.7 of its command range: the LP box gives x/y all the room above hover and z
+    none (a terminal set with the target on its boundary, a z that can never climb). The error names
+    a handout box that works, and it designs with the target inside every terminal set."""
+    over = {**CRAZYFLIE_LIKE, "plant": {**CRAZYFLIE_LIKE["plant"], "k_F": 0.030 * 9.81 / (4 * 0.7)}}
+    with pytest.raises(ConfigError, match=r"leaves z no room above hover") as err:
+        design(load_config(overrides=over))
+    xy, z = re.search(r"input_hi' = \[-(\S+), \S+\] and 'axes\.z\.input_hi' = (\S+)$", str(err.value)).groups()
+    box = {"input_lo": -float(xy), "input_hi": float(xy)}
+    d = design(load_config(overrides={**over, "design": {"Ts": 0.02, "input_box": "handout"},
+                                      "axes": {"x": box, "y": box, "z": {"input_hi": float(z)}}}))
+    assert min(ax.Xf.Xf.h.min() for ax in d.axes.values()) > 0
+    assert d.box.rotor_max <= 1.0 and d.box.rotor_min >= 0.0
