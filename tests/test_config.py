@@ -47,6 +47,9 @@ def test_override_file(tmp_path):
     ({"plant": {"drag_quadratic": [0.1, 0.0]}}, ["plant.drag_quadratic", "3 numbers"]),
     ({"plant": {"mjcf": "no_such_quad.xml"}}, ["plant.mjcf", "MJCF file"]),
     ({"plant": {"mjcf_actuators": ["a", "b", "a", "c"]}}, ["plant.mjcf_actuators", "4 distinct"]),
+    ({"axes": {"x": {"d_share": 1.0}}}, ["axes.x.d_share", "no input to steer with", "[0, 1)"]),
+    ({"axes": {"x": {"d_share": -0.1}}}, ["axes.x.d_share", "[0.0, 1.0]"]),
+    ({"axes": {"z": {"d_max": -0.1}}}, ["axes.z.d_max", "[0.0, inf]"]),
 ])
 def test_bad_values_name_the_key(over, words):
     with pytest.raises(ConfigError) as err:
@@ -62,9 +65,13 @@ def test_bad_toml_file(tmp_path):
         load_config(f)
 
 
-def test_show_round_trips(tmp_path):
-    """The printed effective config is itself a valid config giving the same hash."""
-    c = load_config(overrides={"axes": {"z": {"N": 12}}})
+@pytest.mark.parametrize("over", [{"axes": {"z": {"N": 12}}}, {"axes": {"x": {"d_max": 0.05}}}])
+def test_show_round_trips(tmp_path, over):
+    """The printed effective config is itself a valid config giving the same hash (a room given as
+    d_max stays d_max, the other axes keep their d_share)."""
+    c = load_config(overrides=over)
     f = tmp_path / "shown.toml"
     f.write_text(dump_toml(c.effective))
-    assert load_config(f).hash == c.hash
+    again = load_config(f)
+    assert again.hash == c.hash
+    assert [again.axes[a].d_max for a in ("x", "y")] == [c.axes["x"].d_max, None]
