@@ -12,12 +12,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from quadmpc.codegen.config import load_config
+from quadmpc.codegen.model import body_inertia
 from quadmpc.codegen.resources import CAMPAIGNS
 from quadmpc.firmware_sim.cli import main
 from quadmpc.firmware_sim.loop.campaign import (
     SPEC_CAMPAIGNS,
     CampaignError,
     Success,
+    Uniform,
     draw_run,
     judge,
     load_campaign,
@@ -40,6 +42,9 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
         if kind in ("mujoco", "crazyflie", "x500"):
             assert "nominal" in name
             assert c.config.hash == load_config("flight" if kind == "mujoco" else kind).hash
+        # the presets' true bodies also have products of inertia (+-5 %), SPEC §7's campaigns none
+        products = c.dispersion.inertia_products
+        assert (products == Uniform(-0.05, 0.05)) if kind in ("crazyflie", "x500") else products is None
         if kind == "c10hz":
             assert c.config.Ts == 0.1 and c.config.hash == load_config("delay_10hz" if "delay" in name else "flight_10hz").hash
         d = c.dispersion
@@ -97,7 +102,25 @@ def test_initial_state_dispersion_adds_to_the_scenario(tmp_path):
     assert sc.x0[9] == 2.0 + p["x0"]["px"] and sc.x0[5] == math.radians(p["x0"]["yaw_deg"])
 
 
+def test_products_of_inertia_are_dispersed_on_the_true_body():
+    """The preset campaigns draw Ixy, Ixz, Iyz of the flown body in +-5 % of sqrt(Iii Ijj): the design
+    never sees them, the plant flies them (a battery off centre), the draw is the run's alone."""
+    c = load_campaign("t1_nominal_x500")
+    params = [draw_run(c, k)[1]["inertia_products"] for k in range(300)]
+    shares = np.array(params)
+    assert -0.05 <= shares.min() < -0.049 and 0.049 < shares.max() <= 0.05
+    sc, p = draw_run(c, 7)
+    J = body_inertia(sc.mismatch.flown(c.config.plant))
+    diag = np.array(c.config.plant.inertia) * np.array(p["inertia"])
+    assert np.allclose(np.diag(J), diag, rtol=1e-15, atol=0)
+    for (i, j), share in zip(((0, 1), (0, 2), (1, 2)), p["inertia_products"]):
+        assert J[i, j] == J[j, i] == pytest.approx(share * np.sqrt(diag[i] * diag[j]), rel=1e-12)
+    assert "inertia_products" not in draw_run(load_campaign("t1_nominal_c"), 7)[1]     # SPEC §7's draws as they were
+
+
 @pytest.mark.parametrize("text, field", [
+    ("[dispersion]\ninertia_products = 0.6", "'dispersion.inertia_products'"),
+    ("[dispersion]\ninertia_products = [0.1, -0.1]", "'dispersion.inertia_products'"),
     ('controller = "pil"', "'controller'"),
     ('real = "half"', "'real'"),
     ("[dispersion]\nmass = 1.5", "'dispersion.mass'"),

@@ -14,6 +14,7 @@ of plant mismatch, rotor bias, initial state and sensor noise; which runs hold u
     mass = 0.10                    # on the scenario's mismatch factors
     inertia = 0.10                 # per axis
     rotor_gain = 0.05              # per rotor
+    inertia_products = 0.05        # Ixy, Ixz, Iyz of the flown body in [-a, a] (or [lo, hi]) of sqrt(Iii Ijj)
     rotor_bias = [-0.1, 0.1]       # a [lo, hi] range; replaces the scenario's rotor_bias
     x0 = { px = [-0.5, 0.5], py = [-0.5, 0.5], yaw_deg = [-10, 10] }   # [lo, hi], added to the scenario's x0
     [noise]                        # replaces the scenario's [noise] (no seed: each run draws its own)
@@ -32,7 +33,8 @@ controller outputs it) leaves the rotor limits, or a [success] bound is crossed;
 Reproducibility: run k depends on (campaign file, seed, k) only, never on the worker or the order in
 which runs finish. Its generator is numpy's SeedSequence(seed, spawn_key=(k,)), the k-th child of
 SeedSequence(seed).spawn; that child's first child draws the dispersions (mass, inertia, rotor_gain,
-rotor_bias, then x0 in file order), its second seeds the run's noise. The controller is reset at
+inertia_products, rotor_bias, then x0 in file order; only those the file gives), its second seeds
+the run's noise. The controller is reset at
 the start of every run, so a worker may fly any runs in any order.
 
 Execution: a local process pool (every core by default), or a Dask cluster (--scheduler); the
@@ -113,6 +115,7 @@ class Dispersion:
     mass: Uniform | None = None         # factor on the scenario's mass mismatch
     inertia: Uniform | None = None      # factor per axis
     rotor_gain: Uniform | None = None   # factor per rotor
+    inertia_products: Uniform | None = None   # each product of inertia's share (Mismatch.inertia_products)
     rotor_bias: Uniform | None = None   # the rotor bias itself
     x0: tuple = ()                      # ((key, Uniform), ...): key a state name or "<angle>_deg"
 
@@ -178,9 +181,19 @@ def _uniform(value, name: str, factor: bool) -> Uniform:
 
 
 def _dispersion(table: dict) -> Dispersion:
-    check_keys(table, ("mass", "inertia", "rotor_gain", "rotor_bias", "x0"), "dispersion")
+    check_keys(table, ("mass", "inertia", "rotor_gain", "inertia_products", "rotor_bias", "x0"), "dispersion")
     factors = {k: _uniform(table[k], f"dispersion.{k}", True) for k in ("mass", "inertia", "rotor_gain")
                if k in table}
+    if "inertia_products" in table:
+        value = table["inertia_products"]
+        if not isinstance(value, list):         # a half-width a: [-a, a]
+            a = nonnegative(value, "dispersion.inertia_products")
+            value = [-a, a]
+        products = _uniform(value, "dispersion.inertia_products", False)
+        if max(-products.lo, products.hi) >= 0.5:
+            raise CampaignError(f"'dispersion.inertia_products' = {value!r}: each share must stay within (-0.5, 0.5), "
+                                "where the body stays positive definite")
+        factors["inertia_products"] = products
     x0 = subtable(table, "x0")
     check_keys(x0, STATE_NAMES + tuple(f"{a}_deg" for a in ANGLE_STATES), "dispersion.x0")
     return Dispersion(**factors,
@@ -265,6 +278,9 @@ def draw_run(c: Campaign, index: int) -> tuple[Scenario, dict]:
     if d.rotor_gain is not None:
         params["rotor_gain"] = rng.uniform(d.rotor_gain.lo, d.rotor_gain.hi, 4).tolist()
         mm = replace(mm, rotor_gain=tuple(a * b for a, b in zip(mm.rotor_gain, params["rotor_gain"])))
+    if d.inertia_products is not None:
+        params["inertia_products"] = rng.uniform(d.inertia_products.lo, d.inertia_products.hi, 3).tolist()
+        mm = replace(mm, inertia_products=tuple(a + b for a, b in zip(mm.inertia_products, params["inertia_products"])))
     bias = sc.rotor_bias
     if d.rotor_bias is not None:
         bias = params["rotor_bias"] = float(rng.uniform(d.rotor_bias.lo, d.rotor_bias.hi))

@@ -23,14 +23,22 @@ class Mismatch:
                                                 # their square roots, Ixy by sqrt(f_x f_y), ...)
     rotor_gain: tuple = (1.0, 1.0, 1.0, 1.0)    # factor on each rotor's thrust and moment
     delay_steps: int = 0                        # the command of t_k reaches the rotors at t_{k+delay_steps}
+    inertia_products: tuple = (0.0, 0.0, 0.0)   # Ixy, Ixz, Iyz added to the flown body, as shares of
+                                                # sqrt(Ixx Iyy), sqrt(Ixx Izz), sqrt(Iyy Izz) (a battery off centre)
 
     def flown(self, p: PlantConfig) -> PlantConfig:
         """The plant parameters actually flown: mass and inertia scaled (rotor gains act on the input);
-        a true_inertia J becomes S J S, S = diag(sqrt(factors)), which stays positive definite."""
+        a true_inertia J becomes S J S, S = diag(sqrt(factors)), which stays positive definite; products
+        of inertia add their shares (below 0.5 each, so the body stays positive definite)."""
         s = np.sqrt(np.array(self.inertia, dtype=float))
-        true = tuple(map(tuple, (np.array(p.true_inertia) * np.outer(s, s)).tolist())) if p.true_inertia else ()
-        return dataclasses.replace(p, mass=p.mass * self.mass, true_inertia=true,
-                                   inertia=tuple(i * f for i, f in zip(p.inertia, self.inertia)))
+        inertia = tuple(i * f for i, f in zip(p.inertia, self.inertia))
+        J = np.array(p.true_inertia) * np.outer(s, s) if p.true_inertia else np.diag(inertia)
+        if any(self.inertia_products):
+            root = np.sqrt(np.diag(J))
+            for (i, j), share in zip(((0, 1), (0, 2), (1, 2)), self.inertia_products):
+                J[i, j] = J[j, i] = J[i, j] + share * root[i] * root[j]
+        true = tuple(map(tuple, J.tolist())) if p.true_inertia or any(self.inertia_products) else ()
+        return dataclasses.replace(p, mass=p.mass * self.mass, true_inertia=true, inertia=inertia)
 
 
 @dataclass(frozen=True)
