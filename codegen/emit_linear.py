@@ -33,7 +33,7 @@ from .design import TURN_NEGLIGIBLE, Design, design
 from .emit_nmpc import write_nmpc_tree
 from .emit_qp import write_qp
 from .estimator import GYRO_ALONE
-from .model import IDX, common_hover
+from .model import IDX, hover_input
 from .mpc_qp import round_sig
 from .nmpc_problem import nmpc_problem
 from .osqp_setup import OSQP_STATUS, make_solver
@@ -137,6 +137,15 @@ def _trig(real: str) -> dict:
                 cos=[c_number(1 / ((2 * j - 1) * (2 * j)), real) for j in range(1, nc + 1)])
 
 
+def _hover(p, real: str) -> dict:
+    """The hover command in the C: us_hover, one number for every rotor, or per rotor (an asymmetric
+    layout: US_HOVER[4]); hover_r, how rotor r's reads."""
+    us = hover_input(p)
+    if np.all(us == us[0]):
+        return dict(us_hover=c_number(us[0], real), hover_r="US_HOVER")
+    return dict(us_hover=_numbers(us, real), hover_r="US_HOVER[r]")
+
+
 def render_context(d: Design, real: str) -> dict:
     cfg = d.config
     axes = [_axis_context(d, a, real) for a in AXES]
@@ -150,7 +159,7 @@ def render_context(d: Design, real: str) -> dict:
         inf=c_number(OSQP_INFTY, real), pi=c_number(math.pi, real),
         max_nx=max(a["n"] for a in axes), max_nt=max(a["nt"] for a in axes), gyro_alone=GYRO_ALONE,
         max_nz=max(a["nz"] for a in axes), max_nc=max(a["nc"] for a in axes),
-        us_hover=c_number(common_hover(cfg.plant), real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
+        **_hover(cfg.plant, real), delay_steps=d.delay_steps, heading=cfg.xy_frame == "heading", idx=IDX,
         decoupling=[c_number(c, real) for c in d.decoupling], trig=_trig(real),
         turn_negligible=c_number(TURN_NEGLIGIBLE, real),
         xy_index=dict(wy=d.axes["x"].sub.states.index("wy"), pitch=d.axes["x"].sub.states.index("pitch"),
@@ -246,6 +255,10 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
         ctx["workspaces"] = [f"osqp/{a}_workspace.c" for a in AXES]
     else:
         write_qp(d, out, real, env)
+    # the NMPC takes one hover command for every rotor (codegen.model.common_hover): an asymmetric
+    # layout gets the linear MPCs alone, and its manifest says so
+    nmpc_skipped = with_nmpc and isinstance(ctx["us_hover"], list)
+    with_nmpc = with_nmpc and not nmpc_skipped
     ctx["flight"] = with_nmpc
     ctx["handback_after"] = d.config.nmpc.handback_after
     for name in ("quad_mpc.h", "quad_mpc.c", "Makefile"):
@@ -255,6 +268,9 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
         for name in ("quad_flight.h", "quad_flight.c"):
             (out / name).write_text(env.get_template(f"flight/{name}.j2").render(**ctx))
     manifest = _manifest(d, out, real)
+    if nmpc_skipped:
+        manifest["nmpc_not_generated"] = ("the hover command differs per rotor; the NMPC takes one for every rotor "
+                                          "(the linear MPCs are generated)")
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return manifest
 

@@ -216,13 +216,13 @@ def decompose(p: PlantConfig, Ts: float) -> dict:
 
 
 def common_hover(p: PlantConfig) -> float:
-    """The one hover command of every rotor (the generated C's US_HOVER, the NMPC's): a vehicle
-    whose hover differs per rotor (an asymmetric layout) designs, but its C is not emitted yet."""
+    """The one hover command of every rotor (the NMPC's): a vehicle whose hover differs per rotor (an
+    asymmetric layout) gets the linear MPCs (their US_HOVER per rotor), not the NMPC yet."""
     us = hover_input(p)
     if np.any(us != us[0]):
         raise ConfigError(f"'plant.rotor': the hover command differs per rotor ({', '.join(f'{u:.6g}' for u in us)}); "
-                          "the generated C takes one hover command for every rotor: use a layout whose hover "
-                          "is the same on every rotor (symmetric about the centre of mass, equal k_F)")
+                          "the NMPC takes one hover command for every rotor: use a layout whose hover is the "
+                          "same on every rotor (symmetric about the centre of mass, equal k_F) to fly it")
     return float(us[0])
 
 

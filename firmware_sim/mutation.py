@@ -118,7 +118,7 @@ C_MUTANTS = (
     Mutant("estimator: started from bad input", C,
            "glitch = estimate(a, xa, good[a]);", "glitch = estimate(a, xa, 1);"),
     Mutant("estimator: not fed the applied input", C,
-           "applied += ax->split[r] * (u[r] - US_HOVER);", "applied += 0;"),
+           "applied += ax->split[r] * (u[r] - {{ hover_r }});", "applied += 0;"),
     Mutant("estimator: not started at zero disturbance", C,
            "xhat[a][ax->n] = 0;", "xhat[a][ax->n] = 0.01;"),
     Mutant("warm start: shifted one stage whatever the plan's age", C,

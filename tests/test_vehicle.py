@@ -6,12 +6,15 @@ import numpy as np
 import pytest
 from quadmpc.codegen.config import ConfigError, dump_toml, load_config
 from quadmpc.codegen.design import design
-from quadmpc.codegen.emit_linear import render_context
+from quadmpc.codegen.emit_linear import render_context, write_tree
+from quadmpc.codegen.nmpc_problem import nmpc_problem
 from quadmpc.codegen.model import IDX, body_inertia, dynamics_numpy, hover_input, merge, split
 from quadmpc.codegen.vehicle import mixing_matrix, patterns
+from quadmpc.firmware_sim.controllers import make_controller
 from quadmpc.firmware_sim.loop.disturbances import Mismatch
 from quadmpc.firmware_sim.loop.mujoco_plant import MujocoPlant
 from quadmpc.firmware_sim.loop.plant import Plant
+from quadmpc.firmware_sim.loop.runner import fly
 
 TS = 0.2
 AXIS_ROW = {"x": 2, "y": 1, "z": 0, "yaw": 3}     # the force or moment each axis input makes
@@ -84,11 +87,24 @@ def test_layouts_design_and_hover_holds(layout):
     assert np.abs(x).max() < 1e-9
 
 
-def test_an_asymmetric_hover_is_not_emitted_yet():
-    d = design(load_config(overrides=ASYMMETRIC))
+def test_an_asymmetric_layout_flies_its_own_hover_per_rotor(tmp_path):
+    """Asymmetric arms and unequal k_F: a hover command per rotor. The linear C holds it per rotor
+    (US_HOVER[4]) and flies t1_all on the rigid body as the seed's frame does (within 8 s, the tilt
+    bound); the NMPC takes one hover for every rotor, so `generate --nmpc` leaves it out and says so."""
+    cfg = load_config(overrides={**ASYMMETRIC, "design": {"input_box": "lp"}})
+    d = design(cfg)
     assert np.ptp(d.us) > 0.05       # its hover differs per rotor
-    with pytest.raises(ConfigError, match="'plant.rotor'.*hover command differs per rotor"):
-        render_context(d, "float")
+    ctx = render_context(d, "float")
+    assert ctx["hover_r"] == "US_HOVER[r]" and len(ctx["us_hover"]) == 4
+    assert render_context(design(load_config()), "float")["hover_r"] == "US_HOVER"     # the seed's one
+    run, m = fly("t1_all", make_controller("c", d, "float"), d, "rigid")
+    assert all(s is not None and s <= 8.0 for s in m["settling_time_s"].values()), m["settling_time_s"]
+    assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= 0.0351 and m["fallback_count"] == 0
+    manifest = write_tree(d, tmp_path / "gen", "float", with_nmpc=True)
+    assert "hover command differs per rotor" in manifest["nmpc_not_generated"]
+    assert not (tmp_path / "gen" / "nmpc").exists() and "US_HOVER[4]" in (tmp_path / "gen" / "quad_mpc.c").read_text()
+    with pytest.raises(ConfigError, match="'plant.rotor'.*the NMPC takes one hover command"):
+        nmpc_problem(cfg)
 
 
 @pytest.mark.parametrize("over, words", [
