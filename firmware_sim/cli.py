@@ -102,6 +102,8 @@ def cmd_generate(args) -> int:
     qp = ", ".join(f"{a} {q['variables']}x{q['constraints']}" for a, q in manifest["qp"].items())
     print(f"generated {args.out}/ ({args.real}, config {cfg.hash}): {len(local)} files, "
           f"{sum(f['bytes'] for f in local.values())} bytes; QPs (variables x constraints): {qp}")
+    if "nmpc_not_generated" in manifest:
+        print(f"quadmpc generate: the NMPC is not generated: {manifest['nmpc_not_generated']}", file=sys.stderr)
     moved = sorted(rel for rel, f in manifest["files"].items() if local[rel]["sha256"] != f["sha256"])
     if moved:
         print(f"manifest.json pins the tree; {len(moved)} files differ from the pin's bytes in the last digits "
