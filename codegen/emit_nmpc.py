@@ -27,7 +27,7 @@ import casadi as ca
 import jinja2
 
 from . import status as st
-from .config import Config
+from .config import Config, ConfigError
 from .nmpc_problem import (
     NU,
     NX,
@@ -100,7 +100,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
         x_bound=[num(v) for v in state_bounds(prob.limits)],
         ref_bound=[num(v) for v in reference_bounds(prob.limits)],
         statuses=sorted(st.NAMES.items()), soft_limit=num(prob.soft_limit),
-        max_position_error=num(prob.max_position_error),
+        max_position_error=num(prob.max_position_error), delay_steps=prob.delay_steps,
     )
     if solver == "rti":
         return dict(
@@ -148,6 +148,9 @@ def write_nmpc_tree(prob: NmpcProblem, solver: str, real: str, config_hash: str,
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if real not in REALS:
         raise ValueError(f"real must be one of {REALS}, got {real!r}")
+    if solver == "sqp" and prob.delay_steps:
+        raise ConfigError(f"'design.delay_steps' = {prob.delay_steps} with 'nmpc.solver' = 'sqp': only the rti NMPC "
+                          "predicts the command in flight; use solver = 'rti'")
     out.mkdir(parents=True)
     if solver == "rti":
         model = "quad_nmpc_model"

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .config import Config, LimitsConfig, NmpcConfig, PlantConfig
+from .config import Config, ConfigError, LimitsConfig, NmpcConfig, PlantConfig
 from .model import IDX, STATE_NAMES, common_hover, dynamics_casadi, wrap_angle
 
 NX, NU = len(STATE_NAMES), 4
@@ -56,6 +56,8 @@ class NmpcProblem:
     soft_limit: float            # rad
     max_position_error: float    # m, per axis: the position reference the NLP sees is clamped to it
     settings: NmpcConfig         # config [nmpc]: the solvers read their settings (qp_*, sqp_*, ipopt_*) here
+    delay_steps: int = 0         # [design] delay_steps: 1, the rti C plans from the state the command in
+                                 # flight reaches a sample from now
 
     @property
     def soft(self) -> bool:
@@ -79,12 +81,15 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
     if N < 2:
         raise ValueError(f"NMPC horizon N = {N}: need N >= 2 (one state variable at least)")
     p = config.plant
+    if config.delay_steps and nm.h != config.Ts:
+        raise ConfigError(f"'design.delay_steps' = {config.delay_steps} with 'nmpc.h' = {nm.h} s: the NMPC predicts "
+                          f"the command in flight over one RK4 step, so h must be the sample time ({config.Ts} s)")
     return NmpcProblem(plant=p, limits=config.limits, N=N, h=nm.h, Ts=config.Ts,
                        Q=np.full(NX, nm.Q), R=np.full(NU, nm.R), us=common_hover(p),
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
                        soft_limit=nm.soft_angle_limit,
                        max_position_error=nm.max_position_error,
-                       settings=nm)
+                       settings=nm, delay_steps=config.delay_steps)
 
 
 def rk4(plant: PlantConfig, h: float) -> ca.Function:

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 from quadmpc.codegen import status as st
-from quadmpc.codegen.config import load_config
+from quadmpc.codegen.config import ConfigError, load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.model import IDX
 from quadmpc.codegen.nmpc_problem import nmpc_problem
@@ -271,3 +271,32 @@ def test_yaw_reference_is_taken_modulo_2pi(controller20, cfg):
     hover = nmpc_problem(cfg, 20).us
     assert np.abs(u_wrap - u_small).max() <= 1e-5, (u_wrap, u_small)
     assert 1e-4 < np.abs(u_small - hover).max() < 0.2
+
+
+@pytest.mark.parametrize("handover", [False, True], ids=["nmpc", "flight"])
+def test_one_sample_of_delay_is_predicted(handover):
+    """Scenario: t1_all_delay (the rotors get each command a sample late) on the seed plant, the NMPC's
+    own model, the rti C (float) alone and as the flight controller (the linear MPCs predicting the
+    delay too).
+    Property: with [design] delay_steps = 1 the NMPC plans from the state the command in flight reaches
+    and settles every axis within 8 s (measured 5.0 / 5.2 / 4.4 / 4.6 s; 4.8 / 5.0 / 4.2 / 4.4 s for
+    t1_all without a delay); the same C planning from the measured state does not (measured: 50 m
+    off, 1 rad of tilt)."""
+    sc = load_scenario(SCENARIOS / "t1_all_delay.toml")
+    assert sc.mismatch.delay_steps == 1
+    for delay in (1, 0):
+        c = load_config("delay", {"design": {"delay_steps": delay}})
+        run = run_scenario(sc, NmpcC(c, "rti", "float", handover=handover),
+                           dataclasses.replace(c.plant, model="seed"), c.Ts)
+        m = compute_metrics(run)
+        settled = all(s is not None and s <= 8.0 for s in m["settling_time_s"].values())
+        assert settled == bool(delay), (delay, m["settling_time_s"])
+        if delay:
+            assert max(m["final_error"].values()) < 0.01 and m["status_counts"]["solved"] == 4 * len(run.t)
+
+
+def test_a_delay_the_nmpc_cannot_predict_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"'design.delay_steps' = 1 with 'nmpc.solver' = 'sqp'"):
+        NmpcC(load_config("delay"), "sqp", "double", 20, handover=False)
+    with pytest.raises(ConfigError, match=r"'design.delay_steps' = 1 with 'nmpc.h' = 0.1 s"):
+        nmpc_problem(load_config("delay", {"nmpc": {"h": 0.1}}))
