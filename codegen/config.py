@@ -173,6 +173,7 @@ class NmpcConfig:
     Q: float
     R: float
     solver: str
+    model: str                   # the prediction model: "seed" (SPEC §1's) or "rigid" (codegen.model)
     soft_angle_weight: float
     soft_angle_limit: float
     max_position_error: float
@@ -545,6 +546,8 @@ def _build(tree: dict) -> Config:
     nm = tree["nmpc"]
     if nm["solver"] not in ("rti", "sqp"):
         raise ConfigError(f"'nmpc.solver' = {nm['solver']!r}; allowed: 'rti', 'sqp'")
+    if nm["model"] not in ("seed", "rigid"):
+        raise ConfigError(f"'nmpc.model' = {nm['model']!r}; allowed: 'seed', 'rigid'")
     h = Ts if nm["h"] == "Ts" else _number(nm, "h", "nmpc", lo=0.0, hi=10.0, lo_open=True)
 
     def positive(key, integer=False):
@@ -556,6 +559,7 @@ def _build(tree: dict) -> Config:
         Q=_number(nm, "Q", "nmpc", lo=0.0),
         R=positive("R"),
         solver=nm["solver"],
+        model=nm["model"],
         soft_angle_weight=_number(nm, "soft_angle_weight", "nmpc", lo=0.0),
         soft_angle_limit=positive("soft_angle_limit"),
         max_position_error=positive("max_position_error"),

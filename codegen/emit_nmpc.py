@@ -115,7 +115,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
             rho_check=s.qp_rho_check, rho_updates=s.qp_rho_updates, rho_ratio=num(s.qp_rho_ratio),
             alpha=num(s.qp_alpha), tol=num(s.qp_tol), tol_rel=num(s.qp_tol_rel),
             angle_rho_scale=num(s.qp_angle_rho_scale), soft_weight=num(prob.soft_weight),
-            **a_pattern(rk4_jacobian(prob.plant, prob.h)[1], real),
+            **a_pattern(rk4_jacobian(prob.plant, prob.h, prob.model)[1], real),
         )
     return dict(
         common, iter_cap=s.sqp_max_iter, nw=prob.nw, ng=prob.ng, tol=num(s.sqp_tol),
@@ -154,7 +154,7 @@ def write_nmpc_tree(prob: NmpcProblem, solver: str, real: str, config_hash: str,
     out.mkdir(parents=True)
     if solver == "rti":
         model = "quad_nmpc_model"
-        _casadi_generate([rk4_jacobian(prob.plant, prob.h)[0]], model, out, real)
+        _casadi_generate([rk4_jacobian(prob.plant, prob.h, prob.model)[0]], model, out, real)
     else:
         model = "quad_nmpc_nlp"
         _casadi_generate(list(sqp_functions(prob)), model, out, real)

@@ -56,6 +56,7 @@ class NmpcProblem:
     soft_limit: float            # rad
     max_position_error: float    # m, per axis: the position reference the NLP sees is clamped to it
     settings: NmpcConfig         # config [nmpc]: the solvers read their settings (qp_*, sqp_*, ipopt_*) here
+    model: str = "seed"          # the prediction model ([nmpc] model): "seed" or "rigid"
     delay_steps: int = 0         # [design] delay_steps: 1, the rti C plans from the state the command in
                                  # flight reaches a sample from now
 
@@ -89,12 +90,13 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
                        soft_limit=nm.soft_angle_limit,
                        max_position_error=nm.max_position_error,
-                       settings=nm, delay_steps=config.delay_steps)
+                       settings=nm, model=nm.model, delay_steps=config.delay_steps)
 
 
-def rk4(plant: PlantConfig, h: float) -> ca.Function:
-    """One RK4 step of the SPEC §1 dynamics: 'quad_nmpc_rk4'(x[12], u[4]) -> x_next[12], h in s."""
-    f = dynamics_casadi(plant)
+def rk4(plant: PlantConfig, h: float, model: str = "seed") -> ca.Function:
+    """One RK4 step of the dynamics of `model` (codegen.model.VEHICLE_MODELS: "seed", SPEC §1's;
+    "rigid"): 'quad_nmpc_rk4'(x[12], u[4]) -> x_next[12], h in s."""
+    f = dynamics_casadi(plant, model)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     k1 = f(x, u)
@@ -116,12 +118,13 @@ class AEntry:
     value: float | None
 
 
-def rk4_jacobian(plant: PlantConfig, h: float) -> tuple[ca.Function, tuple[AEntry, ...]]:
+def rk4_jacobian(plant: PlantConfig, h: float, model: str = "seed") -> tuple[ca.Function, tuple[AEntry, ...]]:
     """'quad_nmpc_rk4_jac'(x[12], u[4]) -> (x_next[12], a[na], B[12x4] dense column-major), and the
     structure of A = d x_next / d x (its structural nonzeros in column-major order): a holds the
     varying ones. The dynamics chain integrators (angles from rates, positions from velocities) and
-    yaw enters nothing, so A has 58 structural nonzeros of 144, 12 of them constant."""
-    F = rk4(plant, h)
+    on the seed model yaw enters nothing, so A has 58 structural nonzeros of 144, 12 of them constant
+    (on the rigid body the yaw turns the thrust and the Euler rates couple: more)."""
+    F = rk4(plant, h, model)
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     xn = F(x, u)
@@ -175,7 +178,7 @@ def layout(prob: NmpcProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def build_nlp(prob: NmpcProblem) -> Nlp:
     """The NLP of the module docstring for `prob`."""
     N = prob.N
-    F = rk4(prob.plant, prob.h)
+    F = rk4(prob.plant, prob.h, prob.model)
     p = ca.MX.sym("p", NP)
     Z = ca.MX.sym("z", NU + NX, N - 1)           # column k: [u_k; x_{k+1}], k = 0..N-2
     u_last = ca.MX.sym("u_last", NU)

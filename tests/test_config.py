@@ -47,6 +47,7 @@ def test_override_file(tmp_path):
     ({"plant": {"drag_quadratic": [0.1, 0.0]}}, ["plant.drag_quadratic", "3 numbers"]),
     ({"plant": {"mjcf": "no_such_quad.xml"}}, ["plant.mjcf", "MJCF file"]),
     ({"plant": {"mjcf_actuators": ["a", "b", "a", "c"]}}, ["plant.mjcf_actuators", "4 distinct"]),
+    ({"nmpc": {"model": "quaternion"}}, ["nmpc.model", "'seed', 'rigid'"]),
     ({"axes": {"x": {"d_share": 1.0}}}, ["axes.x.d_share", "no input to steer with", "[0, 1)"]),
     ({"axes": {"x": {"d_share": -0.1}}}, ["axes.x.d_share", "[0.0, 1.0]"]),
     ({"axes": {"z": {"d_max": -0.1}}}, ["axes.z.d_max", "[0.0, inf]"]),

@@ -15,10 +15,11 @@ from quadmpc.codegen.design import design
 from quadmpc.codegen.model import IDX
 from quadmpc.codegen.nmpc_problem import nmpc_problem
 from quadmpc.codegen.resources import SCENARIOS
+from quadmpc.firmware_sim.controllers import make_controller
 from quadmpc.firmware_sim.host.nmpc import NmpcC
 from quadmpc.firmware_sim.loop.metrics import compute_metrics
 from quadmpc.firmware_sim.loop.plant import Plant
-from quadmpc.firmware_sim.loop.runner import run_scenario
+from quadmpc.firmware_sim.loop.runner import fly, run_scenario
 from quadmpc.firmware_sim.loop.scenario import load_scenario
 from quadmpc.firmware_sim.reference.ipopt import IpoptController
 from quadmpc.firmware_sim.reference.linear import ReferenceController
@@ -300,3 +301,21 @@ def test_a_delay_the_nmpc_cannot_predict_is_a_config_error():
         NmpcC(load_config("delay"), "sqp", "double", 20, handover=False)
     with pytest.raises(ConfigError, match=r"'design.delay_steps' = 1 with 'nmpc.h' = 0.1 s"):
         nmpc_problem(load_config("delay", {"nmpc": {"h": 0.1}}))
+
+
+def test_the_rigid_body_nmpc_flies_t1_all_on_mujoco():
+    """Scenario: t1_all (2 m in x, y, z and 45 degrees at once) against MuJoCo's rigid body, the rti C
+    (float), soft roll/pitch limits of 0.035 rad (weight 1000).
+    Property: with [nmpc] model = "rigid" (R = Rz Ry Rx, the Euler-rate map) every axis settles within
+    8 s and the tilt stays within the soft limit + 0.01 rad (measured 5.4 / 5.2 / 4.2 / 4.8 s, 0.0367
+    rad); the seed model's NMPC, whose yaw never turns the thrust, settles no axis but z and yaw."""
+    settled = {}
+    for model in ("rigid", "seed"):
+        c = load_config(overrides={"nmpc": {"model": model, "soft_angle_weight": 1000.0}})
+        ctl = make_controller("nmpc", design(c), "float")
+        m = fly("t1_all", ctl, design(c), "mujoco")[1]
+        settled[model] = {a: s is not None and s <= 8.0 for a, s in m["settling_time_s"].items()}
+        if model == "rigid":
+            assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= 0.035 + 0.01
+            assert 0.0 <= m["rotor_min"] and m["rotor_max"] <= c.plant.u_max
+    assert all(settled["rigid"].values()) and not (settled["seed"]["x"] or settled["seed"]["y"]), settled

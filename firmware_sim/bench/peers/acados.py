@@ -206,6 +206,9 @@ def solve_with_acados(cfg, horizons: dict, env: dict, folder: Path) -> tuple[dic
     horizons (N -> segments, each {"name", "p": its NLP parameters}), the exchange files, run
     log and acados' generated code in folder; and the script's wall time (s)."""
     prob = nmpc_problem(cfg, NMPC_HORIZONS[0])
+    if prob.model != "seed" or cfg.plant.rotors:
+        raise ValueError(f"the acados peer writes SPEC §1's seed model of the plus frame; this config's NMPC predicts "
+                         f"with {prob.model!r}{' and rotor tables' if cfg.plant.rotors else ''}: not the same problem")
     p = cfg.plant
     doc = {"plant": {"mass": p.mass, "gravity": p.gravity, "inertia": list(p.inertia), "k_F": p.k_F,
                      "k_M": p.k_M, "arm": p.arm},
