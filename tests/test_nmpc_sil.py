@@ -13,7 +13,7 @@ from quadmpc.codegen import status as st
 from quadmpc.codegen.config import ConfigError, load_config
 from quadmpc.codegen.design import design
 from quadmpc.codegen.model import IDX
-from quadmpc.codegen.nmpc_problem import nmpc_problem
+from quadmpc.codegen.nmpc_problem import nmpc_problem, rk4
 from quadmpc.codegen.resources import SCENARIOS
 from quadmpc.firmware_sim.controllers import make_controller
 from quadmpc.firmware_sim.host.nmpc import NmpcC
@@ -319,3 +319,24 @@ def test_the_rigid_body_nmpc_flies_t1_all_on_mujoco():
             assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= 0.035 + 0.01
             assert 0.0 <= m["rotor_min"] and m["rotor_max"] <= c.plant.u_max
     assert all(settled["rigid"].values()) and not (settled["seed"]["x"] or settled["seed"]["y"]), settled
+
+
+def test_the_command_in_flight_is_the_one_named_applied():
+    """With one sample of delay, quad_nmpc_applied names the command in flight (what the flight
+    controller calls after its linear MPCs flew a sample): the next step plans from the state that
+    command takes the vehicle to, exactly as an NMPC without the delay handed that state (double
+    builds, cold starts, to 1e-9); without the call the NMPC assumes hover and plans otherwise."""
+    delayed = NmpcC(load_config("delay"), "rti", "double", 20, handover=False)
+    plain = NmpcC(load_config("delay", {"design": {"delay_steps": 0}}), "rti", "double", 20, handover=False)
+    x = np.zeros(12)
+    x[IDX["px"]], x[IDX["vx"]], x[IDX["roll"]] = 0.5, 0.3, 0.02
+    ref = np.array([0.0, 0.0, 0.0, 0.0])
+    v = np.array([0.8, 0.6, 0.75, 0.65])                  # what another controller sent
+    ahead = np.array(rk4(delayed.prob.plant, delayed.prob.h, delayed.prob.model)(x, v)).ravel()
+    delayed.reset()
+    delayed.lib.quad_nmpc_applied(delayed.ffi.new("quad_real[4]", list(v)))
+    u = delayed.step(x, ref).u
+    plain.reset()
+    assert np.abs(u - plain.step(ahead, ref).u).max() < 1e-9
+    delayed.reset()
+    assert np.abs(u - delayed.step(x, ref).u).max() > 1e-3
