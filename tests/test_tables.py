@@ -81,7 +81,7 @@ TARGET = {
     "linear_active_set": _active_set("configs/flight.toml", 87e3, 430e3, 1.45e6, 286, 19.5),
     "linear_active_set_10hz": _active_set("configs/flight_10hz.toml", 94e3, 160e3, 1.42e6, 456, 20.5),
     "linear_active_set_x500": _active_set("configs/x500.toml", 114e3, 310e3, 1.08e6, 953, 24.3),
-    "linear_active_set_crazyflie": _active_set("configs/crazyflie.toml", 293e3, 1.38e6, 5.44e6, 710.3, 29.0)}
+    "linear_active_set_crazyflie": _active_set("configs/crazyflie.toml", 295e3, 1.38e6, 5.57e6, 736.8, 29.9)}
 
 RESULTS = {"demo/t1_x/metrics.json": METRICS, "demo_crazyflie/t1_x/metrics.json": METRICS,
            "demo_x500/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
@@ -96,8 +96,8 @@ ROWS = {
     "quadmpc demo --table": DEMO_ROW,
     "quadmpc demo --table --out results/demo_crazyflie": DEMO_ROW,
     "quadmpc demo --table --out results/demo_x500": DEMO_ROW,
-    "quadmpc target --table --config crazyflie": "| linear_active_set_crazyflie | configs/crazyflie.toml | 293 k / "
-                                                 "1.38 M | 5.44 M | 710.3 kB | 29.0 kB | 0 |",
+    "quadmpc target --table --config crazyflie": "| linear_active_set_crazyflie | configs/crazyflie.toml | 295 k / "
+                                                 "1.38 M | 5.57 M | 736.8 kB | 29.9 kB | 0 |",
     "quadmpc target --table --config x500": "| linear_active_set_x500 | configs/x500.toml | 114 k / 310 k | 1.08 M | "
                                             "953.0 kB | 24.3 kB | 0 |",
     "quadmpc campaign-table --kind c": "| t1_nominal_c | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
