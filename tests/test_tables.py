@@ -86,7 +86,8 @@ TARGET = {
 RESULTS = {"demo/t1_x/metrics.json": METRICS, "demo_crazyflie/t1_x/metrics.json": METRICS,
            "demo_x500/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
            "campaigns/t1_gust_c10hz/summary.json": SUMMARY, "campaigns/t1_gust_nmpc/summary.json": SUMMARY,
-           "campaigns/t1_nominal_mujoco/summary.json": SUMMARY,
+           "campaigns/t1_nominal_mujoco/summary.json": SUMMARY, "campaigns/t1_nominal_crazyflie/summary.json": SUMMARY,
+           "campaigns/t1_nominal_x500/summary.json": SUMMARY,
            "bench_qp.json": BENCH_QP, "bench_linear.json": BENCH_LINEAR, "bench_nmpc.json": BENCH_NMPC,
            "bench_peers.json": BENCH_PEERS, "target.json": TARGET}
 
@@ -108,6 +109,10 @@ ROWS = {
                                           "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind mujoco": "| t1_nominal_mujoco | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
                                             "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
+    "quadmpc campaign-table --kind crazyflie": "| t1_nominal_crazyflie | c-float | 1000 | 99.5 % | 0.036 / 0.041 / "
+                                               "0.043 | 0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
+    "quadmpc campaign-table --kind x500": "| t1_nominal_x500 | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
+                                          "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc bench --table --parts qp": "| x | 3.07 / 23.5, 15, 1e-07 | 3.03 / 19.4, 15, 3e-15 | 12 / 837, 200, 1e-02 | "
                                         "1.79 / 28.9, 31, 2e-15 | 13.4 / 54, 31, 2e-15 | 30.4 / 652, 200, – | 1.72× |",
     "quadmpc bench --table --parts linear": "| c_float | 39.5 / 814 / 1852 | 29.4 | 8.3× | 0.995 |",
