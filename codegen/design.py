@@ -233,14 +233,18 @@ def _workable_Ts(config: Config, name: str) -> str:
         trial = override(config, {"design": {"Ts": Ts}})
         ib = input_box(trial)
         try:
-            _axis(trial, decompose(trial.plant, Ts)[name], float(ib.lo[name]), float(ib.hi[name]), np.zeros(4))
+            _axis(trial, decompose(trial.plant, Ts)[name], float(ib.lo[name]), float(ib.hi[name]), np.zeros(4),
+                  suggest=False)
         except ConfigError:
             continue
         return f", e.g. 'design.Ts' = {Ts:g}"
     return ""
 
 
-def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarray) -> AxisDesign:
+def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarray,
+          suggest: bool = True) -> AxisDesign:
+    """One axis' design; suggest: a terminal set too slow to determine names a Ts that works (the
+    trials of that search do not search again)."""
     ac = config.axes[sub.name]
     digits = config.round_digits
     est = _estimator(config, sub)
@@ -272,7 +276,7 @@ def _axis(config: Config, sub: Subsystem, lo: float, hi: float, split: np.ndarra
         raise ConfigError(f"'axes.{sub.name}.Q' / 'axes.{sub.name}.R' / 'design.Ts': the terminal set of axis "
                           f"{sub.name} cannot be computed ({exc}): its LQR closed loop is too slow (spectral "
                           f"radius {radius:.6g} at Ts = {config.Ts:.6g} s); weight Q more against R, or raise "
-                          f"Ts{_workable_Ts(config, sub.name)}") from exc
+                          f"Ts{_workable_Ts(config, sub.name) if suggest else ''}") from exc
     Hf, hf = round_sig(Xf.Xf.H, digits), round_sig(Xf.Xf.h, digits)
     Xf = InvariantSetResult(Polytope(Hf, hf), Xf.iterations, Xf.rows_before, Xf.rows_after, Xf.lp_count)
     weight = float(ac.R + (sub.B.T @ P @ sub.B)[0, 0])

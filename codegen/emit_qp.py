@@ -20,16 +20,18 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
+ONE_BYTE_COLUMNS = 256     # the sparse rows index their columns with one byte
 # Past this many rows the Gram matrix is kept once, its lower triangle packed by rows, instead of
-# dense and again as sparse rows: a 100 Hz terminal set gives the x/y QPs 345 rows, whose dense and
-# sparse Gram matrices (0.48 + 0.64 MB in float) would not fit a flight controller's 1 MB of flash;
-# packed they take 0.24 MB. Below it the sparse rows (one-byte columns) skip G's zeros.
-PACKED_ABOVE = 256
+# dense and again as sparse rows (whose columns then no longer fit a byte): a 100 Hz terminal set
+# gives the x/y QPs 345 rows, whose dense and sparse Gram matrices (0.48 + 0.64 MB in float) would
+# not fit a flight controller's 1 MB of flash; packed they take 0.24 MB. Below it the sparse rows
+# skip G's zeros.
+PACKED_ABOVE = ONE_BYTE_COLUMNS
 
 
 def _sparse(A: np.ndarray, name: str, real: str) -> dict:
     """A matrix by rows, sparse: {name}row (offsets), {name}col, {name}val (one line a row), {name}nnz."""
-    if A.shape[1] > 256:
+    if A.shape[1] > ONE_BYTE_COLUMNS:
         raise ValueError(f"{A.shape[1]} columns: the sparse rows index columns with one byte")
     cols = [np.flatnonzero(row) for row in A]
     rows = np.concatenate(([0], np.cumsum([len(c) for c in cols])))

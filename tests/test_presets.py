@@ -10,9 +10,8 @@ from quadmpc.codegen.input_box import input_box
 from quadmpc.codegen.model import hover_input
 from quadmpc.firmware_sim.controllers import make_controller
 from quadmpc.firmware_sim.loop.runner import fly
+from test_heading_frame import assert_settles
 
-SETTLE_S = 8.0          # SPEC §5: every axis within 8 s
-MAX_TILT = 0.0351       # rad: the presets keep the seed's 0.035 rad tilt bound
 PRESETS = ("crazyflie", "x500")
 
 
@@ -48,9 +47,9 @@ def test_the_presets_hover_where_their_comments_say():
 
 
 def assert_flies(m):
-    for axis, s in m["settling_time_s"].items():
-        assert s is not None and s <= SETTLE_S, (axis, m["settling_time_s"])
-    assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= MAX_TILT
+    """Every axis within 8 s, the tilt within the seed's 0.035 rad bound the presets keep (as the
+    heading-frame flights), and no QP left unsolved."""
+    assert_settles(m)
     assert m["fallback_count"] == 0 and m["unsolved_fraction"] == 0.0, m["status_counts"]
 
 

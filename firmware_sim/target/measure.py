@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 from quadmpc.codegen.config import AXES, config_path, load_config, uniform_caps
-from quadmpc.codegen.resources import CONFIGS
 from quadmpc.codegen.design import design
 from quadmpc.codegen.emit_nmpc import generate_nmpc, real_cflags
+from quadmpc.codegen.resources import CONFIGS
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
 from quadmpc.firmware_sim.host.nmpc import NmpcC
 from quadmpc.firmware_sim.loop.metrics import compute_metrics, stats
