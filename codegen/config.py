@@ -117,6 +117,7 @@ class OsqpConfig:
     eps_abs: float
     eps_rel: float
     check_termination: int
+    check_dualgap: bool          # OSQP 1.x: a solve also needs the duality gap within the tolerance
     scaling: int
     angle_margin: float  # rad, tightening of angle bounds inside the QP
 
@@ -311,6 +312,12 @@ def _number(tree: dict, key: str, path: str, lo=-math.inf, hi=math.inf, lo_open=
         left = "(" if lo_open else "["
         raise ConfigError(f"'{name}' = {value!r} is outside the allowed range {left}{lo}, {hi}]")
     return int(value) if integer else float(value)
+
+
+def _flag(tree: dict, key: str, path: str) -> bool:
+    if not isinstance(tree[key], bool):
+        raise ConfigError(f"'{path}.{key}' must be true or false, got {tree[key]!r}")
+    return tree[key]
 
 
 def _vector(tree: dict, key: str, path: str, n: int) -> tuple:
@@ -520,13 +527,12 @@ def _build(tree: dict) -> Config:
         eps_abs=_number(s, "eps_abs", "osqp", lo=0.0),
         eps_rel=_number(s, "eps_rel", "osqp", lo=0.0),
         check_termination=_number(s, "check_termination", "osqp", lo=1, hi=100000, integer=True),
+        check_dualgap=_flag(s, "check_dualgap", "osqp"),
         scaling=_number(s, "scaling", "osqp", lo=0, hi=100, integer=True),
         angle_margin=_number(s, "angle_margin", "osqp", lo=0.0, hi=0.01),
     )
     sc = tree["soft_constraints"]
-    if not isinstance(sc["enabled"], bool):
-        raise ConfigError(f"'soft_constraints.enabled' must be true or false, got {sc['enabled']!r}")
-    soft = SoftConfig(sc["enabled"], _number(sc, "l1_weight", "soft_constraints", lo=0.0, lo_open=True),
+    soft = SoftConfig(_flag(sc, "enabled", "soft_constraints"), _number(sc, "l1_weight", "soft_constraints", lo=0.0, lo_open=True),
                       _number(sc, "l2_weight", "soft_constraints", lo=0.0, lo_open=True))
     qp_solver = tree["qp"]["solver"]
     if qp_solver not in QP_SOLVERS:

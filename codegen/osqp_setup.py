@@ -28,6 +28,7 @@ def osqp_settings(config: Config, axis: str) -> dict:
     s = config.osqp
     return dict(rho=s.rho, sigma=s.sigma, alpha=s.alpha, eps_abs=s.eps_abs, eps_rel=s.eps_rel,
                 max_iter=config.axes[axis].max_iter, check_termination=s.check_termination,
+                check_dualgap=s.check_dualgap,
                 scaling=s.scaling, adaptive_rho=False, polishing=False, warm_starting=True, verbose=False)
 
 

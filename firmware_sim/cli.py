@@ -206,7 +206,7 @@ def cmd_bench(args) -> int:
     if args.table:
         print(bench_tables(results_dir(), parts))
         return 0
-    from quadmpc.firmware_sim.bench import certify, linear, nmpc, qp
+    from quadmpc.firmware_sim.bench import certify, linear, nmpc, osqp_study, qp
     from quadmpc.firmware_sim.bench.peers import run as peers
     if "certify" in parts:
         certify.run()
@@ -214,6 +214,8 @@ def cmd_bench(args) -> int:
         linear.run()
     if "nmpc" in parts:
         nmpc.run()
+    if "osqp" in parts:
+        osqp_study.run()
     if "qp" in parts:
         qp.run(**({"count": args.samples} if args.samples else {}))
     if "peers" in parts:
@@ -333,8 +335,8 @@ def main(argv=None) -> int:
              config=False)
     p.add_argument("--out", default="report")
     p = verb("bench", cmd_bench, "timing, instruction counts and the peers (results/bench_*.json)", config=False)
-    p.add_argument("--parts", default="linear,nmpc,qp,peers",
-                   help="comma-separated subset of linear,nmpc,qp,peers,certify (certify: not by default)")
+    p.add_argument("--parts", default="linear,nmpc,qp,osqp,peers",
+                   help="comma-separated subset of linear,nmpc,qp,osqp,peers,certify (certify: not by default)")
     p.add_argument("--samples", type=int, metavar="N",
                    help="qp: feasible parameters sampled per axis (default 1e5, as issue 12 asks)")
     p.add_argument("--table", action="store_true", help="print the parts' Markdown tables from results/bench_*.json, "

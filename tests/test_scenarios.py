@@ -123,9 +123,7 @@ def test_flight_profile_meets_spec(flight_design, name):
     run = run_scenario(sc, ReferenceController(flight_design), flight_design.config.plant, flight_design.config.Ts)
     m = compute_metrics(run)
     assert constraints_hold(flight_design, run, m)
-    # flight_osqp's ADMM caps of 6 and 2: t1_all falls back on 3 steps (measured) since the heading
-    # frame shrinks the tilt box during the 45° turn, a QP that moves every step
-    assert (run.status != 0).sum() <= UNSOLVED + (flight_design.config.qp_solver == "osqp")
+    assert (run.status != 0).sum() <= UNSOLVED
     if name != "p1_path":
         assert all(t is not None and t <= 8.0 for t in m["settling_time_s"].values())
     if name.startswith("d1"):

@@ -331,7 +331,8 @@ def test_flight_profile_fits_the_budget(toolchain, default_design):
     head = measure.hardest(p1["iterations"])
     total = p1["iterations"].sum(axis=1)
     assert len(head) == 20 and total[head].min() >= np.delete(total, head).max()
-    worst, _ = measure.capped_counts(measure.capped_config(caps), p1["x"][head], p1["ref"][head])
+    worst, _ = measure.capped_counts(measure.capped_config(caps, profile="flight_osqp"), p1["x"][head],
+                                    p1["ref"][head])
     assert worst.max() <= cfg.target.budget_instructions
 
 

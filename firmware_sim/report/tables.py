@@ -3,7 +3,8 @@ wrote (nothing is measured again), so refreshing a table is running one command:
 
     quadmpc demo --table              SIL: results/demo/<scenario>/metrics.json (quadmpc demo prints it too)
     quadmpc campaign-table [--kind K] campaigns: results/campaigns/<name>/summary.json
-    quadmpc bench --table [--parts P] results/bench_linear.json, bench_nmpc.json, bench_qp.json, bench_peers.json
+    quadmpc bench --table [--parts P] results/bench_linear.json, bench_nmpc.json, bench_qp.json, bench_peers.json,
+                                      bench_osqp.json
     quadmpc target --table [--parts P] results/target.json
 
 A results file that is missing gives a line with the command that writes it instead of a table.
@@ -181,8 +182,23 @@ def peers_table(r: dict) -> str:
                         "IPOPT tol 1e-8, closed loop (median)"], rows))
 
 
+def osqp_table(rows: list) -> str:
+    """bench_osqp.json: per OSQP setting, the nominal T1 and P1 campaigns flown with it."""
+    def cell(e):
+        it = e["iterations_max"]
+        return (f"{100 * e['held_up']:.1f} %, {100 * e['unsolved_fraction']:.2f} %, "
+                f"{it['x']} / {it['y']} / {it['z']} / {it['yaw']}")
+    names = list(rows[0])[1:] if rows else []
+    body = [[r["setting"]] + [cell(r[n]) for n in names] for r in rows]
+    runs = rows[0][names[0]]["runs"] if rows else 0
+    return (f"OSQP settings in SPEC §7's nominal campaigns ({runs} runs each, the generated C in float): held up, "
+            "unsolved axis solves, the largest iteration count on x / y / z / yaw:\n\n"
+            + markdown(["setting"] + names, body))
+
+
 BENCH_TABLES = {"linear": ("bench_linear.json", linear_tables), "nmpc": ("bench_nmpc.json", nmpc_table),
-                "qp": ("bench_qp.json", qp_table), "peers": ("bench_peers.json", peers_table)}
+                "qp": ("bench_qp.json", qp_table), "peers": ("bench_peers.json", peers_table),
+                "osqp": ("bench_osqp.json", osqp_table)}
 
 
 def bench_tables(results: Path, parts) -> str:

@@ -72,15 +72,15 @@ def stack_probe(pil: PILController) -> tuple[int, int]:
     return pil.stack()
 
 
-def capped_config(cap, check_termination: int | None = None):
-    """The default config with tolerances no solve can reach, so every axis runs exactly its cap
-    (`cap`: one for all axes, or axis -> cap) of ADMM iterations; termination checked every
-    iteration (the default) unless told otherwise."""
+def capped_config(cap, check_termination: int | None = None, profile: str | None = None):
+    """The default config (or a built-in `profile`) with tolerances no solve can reach, so every
+    axis runs exactly its cap (`cap`: one for all axes, or axis -> cap) of ADMM iterations;
+    termination checked as the config says unless told otherwise."""
     osqp = {"eps_abs": 1e-30, "eps_rel": 1e-30}
     if check_termination is not None:
         osqp["check_termination"] = check_termination
     caps = {"axes": {a: {"max_iter": c} for a, c in cap.items()}} if isinstance(cap, dict) else uniform_caps(cap)
-    return load_config(overrides={"osqp": osqp, **caps})
+    return load_config(profile, overrides={"osqp": osqp, **caps})
 
 
 def counts_at_cap(fw: Firmware, caps, states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -141,7 +141,7 @@ def flight_profile(p1: dict) -> dict:
     cfg = load_config("flight_osqp")
     caps = {a: cfg.axes[a].max_iter for a in AXES}
     head = hardest(p1["iterations_host"])
-    worst = capped_counts(capped_config(caps), p1["x"][head], p1["ref"][head])[0]
+    worst = capped_counts(capped_config(caps, profile="flight_osqp"), p1["x"][head], p1["ref"][head])[0]
     d = design(cfg)
     sc = load_scenario("p1_path")
     with PILController(build_firmware(generated_dir(cfg, "float")), count_instructions=True,
