@@ -35,10 +35,12 @@ def generate_in_subprocess(out: Path, real: str, seed: int, **env) -> dict:
 @pytest.fixture(scope="module")
 def trees(tmp_path_factory):
     """The default config generated as `quadmpc generate` does (linear and NMPC), float and
-    double: in this process, and in two other processes with other hash seeds."""
+    double: in this process, and in two other processes with other hash seeds; and the linear C
+    with OSQP (configs/osqp.toml), float."""
     base = tmp_path_factory.mktemp("gen")
     cfg = load_config()
     return {"a": (base / "a", generate(cfg, base / "a", with_nmpc=True)),
+            "osqp": (base / "o", generate(load_config("osqp"), base / "o")),
             "double": (base / "d", generate(cfg, base / "d", "double", with_nmpc=True)),
             "a-seed": (base / "as", generate_in_subprocess(base / "as", "float", 1)),
             "double-seed": (base / "ds", generate_in_subprocess(base / "ds", "double", 2))}
@@ -120,8 +122,8 @@ def test_no_paths_or_timestamps(trees):
 def test_manifest_contents(trees):
     _, m = trees["a"]
     assert m["real"] == "float" and set(m["tools"]) == set(emit.PINNED)
-    folder, _ = trees["a"]
-    for a, qp in m["qp"].items():
+    folder, mo = trees["osqp"]
+    for a, qp in mo["qp"].items():
         # nnz_A as OSQP stored it: the length of the axis workspace's constraint matrix values
         workspace = (folder / "osqp" / f"{a}_workspace.c").read_text()
         stored = int(re.search(rf"OSQPFloat {a}_data_A_csc_x\[(\d+)\]", workspace).group(1))
@@ -142,9 +144,11 @@ def test_header_names_are_unique_and_public_header_is_standard_only(trees):
     text = (folder / "quad_mpc.h").read_text()
     assert "typedef float quad_real;" in text and "not reentrant" in text.replace("NOT", "not")
     assert "typedef double quad_real;" in (trees["double"][0] / "quad_mpc.h").read_text()
-    cfg = load_config()
-    for a in ("x", "y", "z", "yaw"):      # the caps the header states are the config's
-        assert re.search(rf"#define QUAD_MPC_ITER_CAP_{a.upper()} {cfg.axes[a].max_iter}\n", text), a
+    for tree, cfg in ((trees["a"][0], load_config()), (trees["osqp"][0], load_config("osqp"))):
+        text = (tree / "quad_mpc.h").read_text()
+        for a in ("x", "y", "z", "yaw"):      # the caps the header states are the solver's, from the config
+            cap = cfg.axes[a].max_iter if cfg.qp_solver == "osqp" else cfg.active_set.max_iter[a]
+            assert re.search(rf"#define QUAD_MPC_ITER_CAP_{a.upper()} {cap}\n", text), a
 
 
 @pytest.mark.parametrize("which", ["a", "double"])
@@ -238,7 +242,7 @@ def test_only_solved_is_applied(trees):
     from quadmpc.codegen.osqp_setup import OSQP_STATUS
     assert [s for s, code in OSQP_STATUS.items() if code == st.SOLVED] == [osqp.SolverStatus.OSQP_SOLVED]
     assert OSQP_STATUS[osqp.SolverStatus.OSQP_SOLVED_INACCURATE] == st.MAX_ITER
-    text = (trees["a"][0] / "quad_mpc.c").read_text()
+    text = (trees["osqp"][0] / "quad_mpc.c").read_text()
     cases = dict(re.findall(r"case (OSQP_\w+): return (\d+);", text))
     assert cases == {s.name: str(code) for s, code in OSQP_STATUS.items()}
     assert re.search(r"default: return QUAD_MPC_SOLVER_ERROR;", text)

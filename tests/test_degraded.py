@@ -46,7 +46,7 @@ def test_a_bound_below_the_nominal_one_is_refused():
 def test_only_the_angle_rows_widen(flight):
     """x and y carry a degraded QP with the nominal one's matrices; the rows whose bounds move are
     the soft angle rows of x_1..x_{N-1} (two per stage), each looser at every parameter, by the
-    widening (0.07 - 0.035 rad) in the row's scaling. z and yaw (no noise levels), and the default
+    widening (0.07 - 0.035 rad) in the row's scaling. z and yaw (no noise levels), and OSQP's
     config ([degraded] off), have none."""
     rng = np.random.default_rng(0)
     for a in ("x", "y"):
@@ -69,7 +69,7 @@ def test_only_the_angle_rows_widen(flight):
         shift[~lower] = g.eu[moved][~lower] - q.eu[moved][~lower]
         np.testing.assert_allclose(shift / q.row_scale[moved], 0.07 - 0.035, rtol=1e-9)
     assert flight.axes["z"].degraded is None and flight.axes["yaw"].degraded is None
-    assert all(ax.degraded is None for ax in design(load_config()).axes.values())
+    assert all(ax.degraded is None for ax in design(load_config("osqp")).axes.values())
 
 
 def held(ax, levels) -> list[bool]:

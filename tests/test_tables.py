@@ -71,14 +71,14 @@ def _active_set(config, median, mx, at_cap, flash_kb, ram_kb):
 
 
 TARGET = {
-    "linear": dict(_footprint(126.4, 28.7), budget=1.68e6, ram_budget_bytes=65536,
-                   instructions_per_step={"median": 369e3, "max": 21.3e6},
-                   iterations={"every_axis_at_default_cap_max": 54.5e6},
-                   parity_vs_host_float={"p1_path": {"max_abs_du": 0.0}, "d1_path": {"max_abs_du": 0.0}}),
+    "linear": _active_set("configs/default.toml", 87e3, 430e3, 1.45e6, 286, 19.5),
+    "linear_osqp": dict(_footprint(126.4, 28.7), budget=1.68e6, ram_budget_bytes=65536,
+                        instructions_per_step={"median": 369e3, "max": 21.3e6},
+                        iterations={"every_axis_at_default_cap_max": 54.5e6},
+                        parity_vs_host_float={"p1_path": {"max_abs_du": 0.0}, "d1_path": {"max_abs_du": 0.0}}),
     "nmpc": dict(_footprint(25.5, 24.2), N=20, budget=1.68e6, instructions_per_step={"median": 577e3, "max": 1.34e6},
                  iteration_cost={"every_step_at_default_cap_max": 3.9e6},
                  scenarios={"n1_x": {"parity_vs_host_float": {"max_abs_du": 3.6e-7}}}),
-    "linear_active_set": _active_set("configs/flight.toml", 87e3, 430e3, 1.45e6, 286, 19.5),
     "linear_active_set_10hz": _active_set("configs/flight_10hz.toml", 94e3, 160e3, 1.42e6, 456, 20.5),
     "linear_active_set_x500": _active_set("configs/x500.toml", 114e3, 310e3, 1.08e6, 953, 24.3),
     "linear_active_set_crazyflie": _active_set("configs/crazyflie.toml", 295e3, 1.38e6, 5.57e6, 736.8, 29.9)}

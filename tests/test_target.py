@@ -1,7 +1,7 @@
 """The Cortex-M4F target: build hygiene and footprint (static, from the objects and the image), and
 the firmware on qemu-system-arm: stack high-water mark, instruction counting, parity with the host
 float build and SPEC §5 in the loop. The hygiene and memory map tests run on both images: the
-linear controller and the rti NMPC at N = 20 (float); the NMPC also in lockstep with its host
+linear controller with OSQP and the rti NMPC at N = 20 (float); the NMPC also in lockstep with its host
 float build.
 
 The cross toolchain and QEMU are installed from Debian when missing (quadmpc.firmware_sim.target.toolchain
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS
 from quadmpc.codegen.config import load_config
+from quadmpc.codegen.design import design
 from quadmpc.codegen.emit_nmpc import real_cflags
 from quadmpc.codegen.model import IDX
 from quadmpc.firmware_sim.host.linear import CController, generated_dir
@@ -54,8 +55,15 @@ def toolchain():
 
 
 @pytest.fixture(scope="module")
-def gen_dir(default_design):
-    return generated_dir(default_design.config, "float")
+def osqp_design():
+    """The default design with OSQP (configs/osqp.toml): its OSQP workspaces, PIL and SysTick; the
+    default's active set on the target is tests/test_active_set_target.py."""
+    return design(load_config("osqp"))
+
+
+@pytest.fixture(scope="module")
+def gen_dir(osqp_design):
+    return generated_dir(osqp_design.config, "float")
 
 
 @pytest.fixture(scope="module")
@@ -64,9 +72,9 @@ def firmware(toolchain, gen_dir):
 
 
 @pytest.fixture(scope="module")
-def nmpc_host(default_design):
+def nmpc_host(osqp_design):
     """The host float rti build at N = 20 (gcc -O2 -ffp-contract=off), generated into build/."""
-    return NmpcC(default_design.config, "rti", "float", measure.NMPC_N, handover=False)
+    return NmpcC(osqp_design.config, "rti", "float", measure.NMPC_N, handover=False)
 
 
 @pytest.fixture(scope="module")
@@ -82,34 +90,34 @@ def image(request):
 
 
 @pytest.fixture(scope="module")
-def nmpc_lockstep(nmpc_firmware, nmpc_host, default_design):
+def nmpc_lockstep(nmpc_firmware, nmpc_host, osqp_design):
     """n1_x flown by the host float rti build, the PIL fed the same states; then stack_probe."""
     with qemu.PILController(nmpc_firmware) as target:
-        run = measure.lockstep(target, nmpc_host, default_design, "n1_x")
+        run = measure.lockstep(target, nmpc_host, osqp_design, "n1_x")
         stack = measure.stack_probe(target)
     return run, stack
 
 
 @pytest.fixture(scope="module")
-def lockstep_runs(firmware, gen_dir, default_design):
+def lockstep_runs(firmware, gen_dir, osqp_design):
     """P1 and D1 flown by the host float build, the PIL fed the same states; then the paths a
     closed loop may not reach, and the stack high-water mark after all of them."""
     host = CController(gen_dir)
     with qemu.PILController(firmware) as target:
-        runs = {name: measure.lockstep(target, host, default_design, name) for name in ("p1_path", "d1_path")}
+        runs = {name: measure.lockstep(target, host, osqp_design, name) for name in ("p1_path", "d1_path")}
         stack = measure.stack_probe(target)
     return runs, stack
 
 
 @pytest.fixture(scope="module")
-def pil_fly(firmware, default_design):
+def pil_fly(firmware, osqp_design):
     """pil_fly(scenario) -> (run, metrics): the scenario flown in closed loop by the PIL."""
     cache = {}
     with qemu.PILController(firmware) as target:
         def _fly(name):
             if name not in cache:
                 sc = load_scenario(SCENARIOS / f"{name}.toml")
-                run = run_scenario(sc, target, default_design.config.plant, default_design.config.Ts)
+                run = run_scenario(sc, target, osqp_design.config.plant, osqp_design.config.Ts)
                 cache[name] = run, compute_metrics(run)
             return cache[name]
         yield _fly
@@ -218,12 +226,12 @@ def test_nmpc_pil_matches_the_host_float_build(nmpc_lockstep):
     assert (run["iterations_pil"] == run["iterations_host"]).all()
 
 
-def test_nmpc_too_long_a_horizon_is_a_ram_overflow(toolchain, default_design):
+def test_nmpc_too_long_a_horizon_is_a_ram_overflow(toolchain, osqp_design):
     """An NMPC whose static memory cannot fit the 128 kB SRAM (N = 200: about 1.1 kB per stage,
     A_k stored as its varying nonzeros) fails to link with LinkOverflow, the overflow in bytes per
     region (what `make target` reports for the largest N + 1)."""
     with pytest.raises(build.LinkOverflow) as failed:
-        build.build_firmware(measure.nmpc_source(default_design.config, 200))
+        build.build_firmware(measure.nmpc_source(osqp_design.config, 200))
     assert set(failed.value.overflow) == {"RAM"} and failed.value.overflow["RAM"] > 64 * 1024
 
 
@@ -259,17 +267,17 @@ def test_pil_reports_glitches_and_axis_inputs_like_the_host(firmware, gen_dir):
     assert glitches == {"host": 1, "pil": 1}
 
 
-def test_instruction_counts_agree_with_systick(toolchain, gen_dir, default_design):
+def test_instruction_counts_agree_with_systick(toolchain, gen_dir, osqp_design):
     """On P1 the plugin's count per step (profiling image) splits into the four axes plus the
     merge and observer, and agrees with the SysTick ticks at 168 MHz under -icount shift=0 (one
     instruction per virtual ns: a tick is about 6 instructions)."""
     fw = build.build_firmware(gen_dir, profiling=True)
     with qemu.PILController(fw, count_instructions=True, icount=True) as target:
-        run = measure.lockstep(target, CController(gen_dir), default_design, "p1_path")
+        run = measure.lockstep(target, CController(gen_dir), osqp_design, "p1_path")
     total, axes = run["instructions"], run["axis_instructions"].sum(axis=1)
     assert (0 < axes).all() and (axes < total).all() and (total < axes + 2000).all()
     # docs/target.md: the two agree to within 3e-5 of the count, step by step
-    ticks = run["systick"] * 1e9 / default_design.config.target.cpu_hz
+    ticks = run["systick"] * 1e9 / osqp_design.config.target.cpu_hz
     assert (np.abs(ticks - total) <= 3e-5 * total).all(), np.abs(ticks / total - 1).max()
     assert target.returncode == 0
 
@@ -317,7 +325,7 @@ def test_pil_removes_the_rotor_bias_on_the_path(pil_fly):
     assert _constraints_hold(mb)
 
 
-def test_flight_profile_fits_the_budget(toolchain, default_design):
+def test_flight_profile_fits_the_budget(toolchain, osqp_design):
     """configs/flight_osqp.toml: with every axis forced to run to its cap (unreachable tolerances), a
     step costs at most 1.68 M instructions on the target (half a 50 Hz period at 168 MHz), counted
     by the plugin over the 20 hardest P1 states (those whose solves took the default controller the
@@ -327,7 +335,7 @@ def test_flight_profile_fits_the_budget(toolchain, default_design):
 
     cfg = load_config("flight_osqp")
     caps = {a: cfg.axes[a].max_iter for a in ("x", "y", "z", "yaw")}
-    p1 = record(default_design, "p1_path")
+    p1 = record(osqp_design, "p1_path")
     head = measure.hardest(p1["iterations"])
     total = p1["iterations"].sum(axis=1)
     assert len(head) == 20 and total[head].min() >= np.delete(total, head).max()
@@ -342,9 +350,6 @@ def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain, profile):
     caps and its reference governor): at most UNSOLVED axis steps fall back, roll/pitch stay within
     0.035 + 1e-4 rad, the rotors strictly inside [0, 1.5] (never clipped), and no step exceeds the
     instruction budget."""
-    from quadmpc.codegen.config import load_config
-    from quadmpc.codegen.design import design
-
     cfg = load_config(profile)
     d = design(cfg)
     with qemu.PILController(build.build_firmware(generated_dir(cfg, "float")), count_instructions=True) as ctl:
@@ -356,7 +361,7 @@ def test_flight_profile_keeps_the_constraints_in_the_loop(toolchain, profile):
     assert m["solve_time_c_us"]["max"] * cfg.target.cpu_hz / 1e6 <= cfg.target.budget_instructions
 
 
-def test_flight_controller_hands_over_on_the_target(toolchain, default_design):
+def test_flight_controller_hands_over_on_the_target(toolchain, osqp_design):
     """The flight controller (the rti NMPC at N = 20 handing over to the linear MPCs, float) on
     the target, in lockstep with the host float build from vx = 15 m/s on n1_x: the linear MPCs
     take over on the same steps on both (the NMPC does not solve at first), with the same NMPC
@@ -365,19 +370,19 @@ def test_flight_controller_hands_over_on_the_target(toolchain, default_design):
     1e-3 (ten times the ADMM tolerance); the host run ends at the reference."""
     import dataclasses
 
-    host = NmpcC(default_design.config, "rti", "float", measure.NMPC_N)
+    host = NmpcC(osqp_design.config, "rti", "float", measure.NMPC_N)
     fw = build.build_firmware(host.tree, flight=True)
     sc = load_scenario("n1_x")
     x0 = list(sc.x0)
     x0[IDX["vx"]] = 15.0
     sc = dataclasses.replace(sc, x0=tuple(x0), duration_s=60.0)
-    plant = Plant(default_design.config.plant, default_design.config.Ts)
+    plant = Plant(osqp_design.config.plant, osqp_design.config.Ts)
     with qemu.PILController(fw) as target:
         for ctl in (host, target):
             ctl.reset()
         x, linear = sc.x0_vector(), []
-        for k in range(round(sc.duration_s / default_design.config.Ts)):
-            ref = sc.reference(k * default_design.config.Ts)
+        for k in range(round(sc.duration_s / osqp_design.config.Ts)):
+            ref = sc.reference(k * osqp_design.config.Ts)
             rh, rt = host.step(x, ref), target.step(x, ref)
             assert target.info["linear_in_control"] == host.info["linear_in_control"]
             assert rt.status[0] == rh.status[0] and abs(rt.iterations[0] - rh.iterations[0]) <= 2

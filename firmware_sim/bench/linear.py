@@ -138,7 +138,7 @@ def settings_study() -> list:
     STUDY_SCENARIOS; iterations per axis solve, solved fraction, worst tilt, accuracy."""
     rows = []
     for label, change in SWEEP:
-        d = design(load_config(overrides=change))
+        d = design(load_config("osqp", overrides=change))
         ctl = ReferenceController(d)
         iters, solved, tilt, errs = [], [], 0.0, []
         for name in STUDY_SCENARIOS:
@@ -160,7 +160,7 @@ def hard_multipliers() -> float:
     over every x and y QP of the Python controller's closed loops on STUDY_SCENARIOS, solved exactly
     (DAQP): the exact penalty's l1 weight must exceed it."""
     import daqp
-    d = design(load_config(overrides=_soft(enabled=False)))
+    d = design(load_config("osqp", overrides=_soft(enabled=False)))
     largest = 0.0
     for name in STUDY_SCENARIOS:
         ctl = ReferenceController(d)
@@ -188,7 +188,7 @@ def hard_multipliers() -> float:
 def run(out: Path | None = None, scenario: str = "p1_path") -> dict:
     out = out or results_dir() / "bench_linear.json"
     pinned = pin_to_one_core()
-    cfg = load_config()
+    cfg = load_config("osqp")
     d = design(cfg)
     seq = record(d, scenario)
     runs = {"python": replay(ReferenceController(d), seq)}
@@ -254,7 +254,7 @@ def instruction_counts(cfg, seq: dict) -> dict:
     iterations (a variant generated with unreachable tolerances, same QPs), in instructions and in
     C-clock time: the cost of a cap, for choosing the caps."""
     per_step = callgrind_steps(generated_dir(cfg, "float"), seq["x"], seq["ref"], seq["estimator"], np.float32)
-    capped_cfg = load_config(overrides={"osqp": {"eps_abs": 1e-30, "eps_rel": 1e-30}, **uniform_caps(CAP_STUDY)})
+    capped_cfg = load_config("osqp", overrides={"osqp": {"eps_abs": 1e-30, "eps_rel": 1e-30}, **uniform_caps(CAP_STUDY)})
     head = {"x": seq["x"][:20], "ref": seq["ref"][:20], "estimator": seq["estimator"]}
     with tempfile.TemporaryDirectory() as tmp:
         gen = Path(tmp) / "capped"

@@ -255,7 +255,7 @@ def _tight_signs(qp, theta: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def recorded() -> dict:
     """Part 2 (see the module docstring): the bench_qp.json table."""
-    d_osqp = design(load_config())
+    d_osqp = design(load_config("osqp"))
     cfg = active_set_config()
     d_as = design(cfg)
     solvers = {"active_set_float": ActiveSetC(generated_dir(cfg, "float")),

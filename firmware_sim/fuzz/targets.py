@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import subprocess
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from quadmpc.codegen import status as st
@@ -28,12 +28,11 @@ from quadmpc.firmware_sim.paths import cache_dir
 
 HERE = Path(__file__).resolve().parent
 REALS = ("float", "double")
-# The controllers' solvers: name -> (the config overrides that select it, its flight profile or
-# None). Fuzzing another linear QP backend is one more entry here. The NMPC has no flight target:
-# flight.toml's [nmpc] sets only what CAPS set.
-LINEAR_BACKENDS = {"osqp": ({"qp": {"solver": "osqp"}}, "flight_osqp"),
-                   "active_set": ({"qp": {"solver": "active_set"}}, "flight")}
-NMPC_SOLVERS = {"rti": ({}, None)}
+# The controllers' solvers: name -> (the built-in config that flies it, None: the default; its flight
+# profile or None). Fuzzing another linear QP backend is one more entry here. The NMPC has no flight
+# target: flight.toml's [nmpc] sets only what CAPS set.
+LINEAR_BACKENDS = {"osqp": ("osqp", "flight_osqp"), "active_set": (None, "flight")}
+NMPC_SOLVERS = {"rti": (None, None)}
 # What every target is built with, on top of its profile: caps under which a sanitized step takes
 # well under a millisecond and each of its outcomes is still reached, sooner instead of slowly.
 #   N = 4 (linear and NMPC): a QP's work grows with the horizon, its code paths do not; and from
@@ -67,11 +66,10 @@ class Target:
     name: str
     api: str                                        # "linear" or "nmpc"
     real: str                                       # "float" or "double"
-    profile: str | None = None                      # a built-in config (None: the default)
-    overrides: dict = field(default_factory=dict)   # config overrides (the solver), under CAPS
+    profile: str | None = None                      # a built-in config (None: the default), under CAPS
 
     def config(self) -> Config:
-        return override(load_config(self.profile, overrides=self.overrides or None), CAPS)
+        return override(load_config(self.profile), CAPS)
 
 
 def _targets() -> tuple:
@@ -79,10 +77,10 @@ def _targets() -> tuple:
     governor, and for the active set degraded sensing) in float, the type it flies in."""
     targets = []
     for api, solvers in (("linear", LINEAR_BACKENDS), ("nmpc", NMPC_SOLVERS)):
-        for solver, (overrides, flight) in solvers.items():
-            targets += [Target(f"{api}_{solver}_{real}", api, real, None, overrides) for real in REALS]
+        for solver, (profile, flight) in solvers.items():
+            targets += [Target(f"{api}_{solver}_{real}", api, real, profile) for real in REALS]
             if flight:
-                targets.append(Target(f"{api}_{solver}_flight_float", api, "float", flight, overrides))
+                targets.append(Target(f"{api}_{solver}_flight_float", api, "float", flight))
     return tuple(targets)
 
 

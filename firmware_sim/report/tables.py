@@ -216,8 +216,8 @@ def bench_tables(results: Path, parts) -> str:
 
 def _target_row(part: str, r: dict) -> list:
     """(config, instructions per step, every solve at its cap, PIL vs host float max |du|) of a part."""
-    if part == "linear":
-        return ["configs/default.toml", r["iterations"]["every_axis_at_default_cap_max"],
+    if part == "linear_osqp":
+        return ["configs/osqp.toml", r["iterations"]["every_axis_at_default_cap_max"],
                 max(p["max_abs_du"] for p in r["parity_vs_host_float"].values())]
     if part == "nmpc":
         return [f"configs/default.toml, N = {r['N']}", r["iteration_cost"]["every_step_at_default_cap_max"],

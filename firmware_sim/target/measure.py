@@ -1,8 +1,9 @@
-"""What `quadmpc target` measures on the emulated Cortex-M4F, for the linear MPC and the rti NMPC:
-footprint, instructions per step (linear: also per axis and per ADMM iteration, the worst case with
-every axis at its cap, the flight profile; NMPC: per horizon N and the largest N that fits the
-RAM), PIL parity with the host float build, and the SysTick cross-check of the instruction count;
-and the linear MPC with the dual active-set solver on the default design (linear_active_set).
+"""What `quadmpc target` measures on the emulated Cortex-M4F: the default design's linear MPC (the
+dual active-set solver: linear; its 10 Hz profile, linear_active_set_10hz; another config,
+linear_active_set_STEM) and with OSQP (linear_osqp, configs/osqp.toml: also per axis and per ADMM
+iteration, the worst case with every axis at its cap, the OSQP flight profile), and the rti NMPC
+(per horizon N and the largest N that fits the RAM): footprint, instructions per step, PIL parity
+with the host float build, and the SysTick cross-check of the instruction count.
 Budgets come from the config's [target] table. `measure()` writes results/target.json."""
 from __future__ import annotations
 
@@ -72,9 +73,9 @@ def stack_probe(pil: PILController) -> tuple[int, int]:
     return pil.stack()
 
 
-def capped_config(cap, check_termination: int | None = None, profile: str | None = None):
-    """The default config (or a built-in `profile`) with tolerances no solve can reach, so every
-    axis runs exactly its cap (`cap`: one for all axes, or axis -> cap) of ADMM iterations;
+def capped_config(cap, check_termination: int | None = None, profile: str = "osqp"):
+    """An OSQP config (configs/osqp.toml, or another built-in `profile`) with tolerances no solve can
+    reach, so every axis runs exactly its cap (`cap`: one for all axes, or axis -> cap) of ADMM iterations;
     termination checked as the config says unless told otherwise."""
     osqp = {"eps_abs": 1e-30, "eps_rel": 1e-30}
     if check_termination is not None:
@@ -158,10 +159,10 @@ def flight_profile(p1: dict) -> dict:
             "p1_rotor_range": [m["rotor_min"], m["rotor_max"]]}
 
 
-def measure_linear() -> dict:
-    """What `make target` reports of the linear controller (see the module docstring)."""
+def measure_linear_osqp() -> dict:
+    """What `make target` reports of the linear controller with OSQP (see the module docstring)."""
     ensure_toolchain()
-    cfg = load_config()
+    cfg = load_config("osqp")
     cpu_hz, budget = cfg.target.cpu_hz, cfg.target.budget_instructions
     d = design(cfg)
     gen = generated_dir(cfg, "float")
@@ -484,10 +485,10 @@ def active_set_worst_case(cfg, d) -> dict:
             "final_iteration": dict(zip(AXES, np.where(short, final, 0).tolist()))}
 
 
-def measure_linear_active_set(config: str = "flight") -> dict:
-    """The linear MPC with the dual active-set solver on the default design (default tuning, no
-    reference governor), as configs/flight.toml flies it (the solver, caps within the budget), or
-    as another profile of it (configs/flight_10hz.toml): instructions per step over every step of
+def measure_linear_active_set(config: str = "default") -> dict:
+    """The linear MPC with the dual active-set solver: the default design (default tuning, no
+    reference governor, caps within the budget), or another config (configs/flight_10hz.toml, a
+    preset): instructions per step over every step of
     P1, R1 and T1 (lockstep with the host float build, parity), the worst case with every axis at
     its cap (active_set_worst_case), footprint."""
     ensure_toolchain()
@@ -559,7 +560,7 @@ def _keep(parts: dict, out: Path | None = None) -> dict:
     return results
 
 
-MEASUREMENTS = {"linear": measure_linear, "nmpc": measure_nmpc, "linear_active_set": measure_linear_active_set,
+MEASUREMENTS = {"linear": measure_linear_active_set, "linear_osqp": measure_linear_osqp, "nmpc": measure_nmpc,
                 "linear_active_set_10hz": partial(measure_linear_active_set, "flight_10hz")}
 
 

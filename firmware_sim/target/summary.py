@@ -4,12 +4,13 @@ from __future__ import annotations
 
 def print_report(results: dict) -> None:
     """The numbers of measure() as short tables."""
-    if "linear" in results:
-        print_linear_report(results["linear"])
+    for part in ["linear"] + sorted(p for p in results if p.startswith("linear_active_set")):   # profiles, presets
+        if part in results:
+            print_linear_active_set_report(results[part])
+    if "linear_osqp" in results:
+        print_linear_osqp_report(results["linear_osqp"])
     if "nmpc" in results:
         print_nmpc_report(results["nmpc"])
-    for part in sorted(p for p in results if p.startswith("linear_active_set")):   # the profiles, presets
-        print_linear_active_set_report(results[part])
 
 
 def print_linear_active_set_report(r: dict) -> None:
@@ -41,8 +42,8 @@ def _print_footprint(label: str, r: dict) -> None:
         print(f"  {comp:<14} flash {v['flash']:>7} B  RAM {v['ram']:>6} B")
 
 
-def print_linear_report(r: dict) -> None:
-    """The numbers of measure_linear() as a short table."""
+def print_linear_osqp_report(r: dict) -> None:
+    """The numbers of measure_linear_osqp() as a short table."""
     ins, it = r["instructions_per_step"], r["iterations"]
     print(f"target: {r['machine']}\ncflags: {' '.join(r['cflags'])}")
     _print_footprint("controller", r)

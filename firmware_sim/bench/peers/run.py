@@ -86,7 +86,7 @@ def main(argv=None) -> int:
         ap.error(f"unknown part(s) {', '.join(unknown)}; allowed: {', '.join(PARTS)}")
     if "tinympc" in parts and "linear" not in parts:
         parts.insert(0, "linear")
-    cfg = load_config()
+    cfg = load_config("osqp")
     from quadmpc.codegen.design import design
     d = design(cfg)
     result = {"config_hash": cfg.hash, "parts": parts, "peers": {}, "checks": []}
