@@ -27,6 +27,12 @@ MANIFEST_DOUBLE = "tests/pinned/manifest_double.json"
 INPUT_TOL = 2e-4
 
 
+def solver_config(solver: str, overrides: dict | None = None):
+    """The default design with either QP solver: the active set is the default's, OSQP
+    configs/osqp.toml's (its slack weights, no degraded sensing)."""
+    return load_config("osqp" if solver == "osqp" else None, overrides=overrides)
+
+
 def committed(path: str) -> str:
     """The text of `path` (relative to the checkout) in the commit git's HEAD points at."""
     out = subprocess.run(["git", "-C", str(ROOT), "show", f"HEAD:{path}"], capture_output=True, text=True)

@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import INPUT_TOL, axis_boxes, bad_together, merged
+from conftest import INPUT_TOL, axis_boxes, bad_together, merged, solver_config
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES, load_config
 from quadmpc.codegen.model import IDX
@@ -24,7 +24,7 @@ STATE_AXIS = {"wy": 0, "pitch": 0, "vx": 0, "px": 0, "wx": 1, "roll": 1, "vy": 1
 @pytest.fixture(params=["osqp", "active_set"])
 def ctl(request):
     """The float build with either QP solver ([qp] solver): the same API, the same answers to bad input."""
-    c = CController(generated_dir(load_config(overrides={"qp": {"solver": request.param}}), "float"))
+    c = CController(generated_dir(solver_config(request.param), "float"))
     c.reset()
     return c
 
@@ -167,13 +167,13 @@ def test_far_but_plausible_reference_flies_the_fallback_towards_it(ctl, default_
     assert 0 < v_x <= default_design.axes["x"].input_hi + 1e-6
 
 
-def test_a_failed_bound_update_is_a_solver_error(default_design, tmp_path):
+def test_a_failed_bound_update_is_a_solver_error(tmp_path):
     """osqp_update_data_vec refuses bounds with l > u and leaves the old ones in place (and OSQP's
     last status). A copy of the generated C that passes l and u swapped makes every update fail:
     every axis must then report SOLVER_ERROR and apply its fallback, never a step solved on the
     stale bounds of the previous call."""
     folder = tmp_path / "swapped"
-    shutil.copytree(generated_dir(default_design.config, "float"), folder)
+    shutil.copytree(generated_dir(solver_config("osqp"), "float"), folder)
     source = folder / "quad_mpc.c"
     call = "osqp_update_data_vec(ax->solver, NULL, qp_l, qp_u)"
     assert call in source.read_text()

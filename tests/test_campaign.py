@@ -34,7 +34,7 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
     assert sorted(SPEC_CAMPAIGNS) == sorted(p.stem for p in CAMPAIGNS.glob("*.toml"))
     for name in SPEC_CAMPAIGNS:
         c = load_campaign(name)
-        # c, c10hz (the flight profile at 10 Hz), nmpc, mujoco (c on MuJoCo), or a preset (c flying it)
+        # c, c10hz (the flight profile at 10 Hz), osqp (with OSQP), nmpc, mujoco (c on MuJoCo), or a preset
         kind = name.rsplit("_", 1)[1]
         assert c.name == name and c.runs == 1000
         assert c.controller == ("nmpc" if kind == "nmpc" else "c")
@@ -47,6 +47,9 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
         assert (products == Uniform(-0.05, 0.05)) if kind in ("crazyflie", "x500") else products is None
         if kind == "c10hz":
             assert c.config.Ts == 0.1 and c.config.hash == load_config("delay_10hz" if "delay" in name else "flight_10hz").hash
+        if kind == "osqp":
+            assert c.config.qp_solver == "osqp"
+            assert c.config.hash == load_config("delay_osqp" if "delay" in name else "flight_osqp").hash
         d = c.dispersion
         # SPEC §7 nominal dispersions: mass and inertia +-10 %, rotor gain +-5 %, bias in [-0.1, 0.1]
         assert (d.mass.lo, d.mass.hi, d.inertia.lo, d.inertia.hi) == (0.9, 1.1, 0.9, 1.1)

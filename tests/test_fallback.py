@@ -13,13 +13,13 @@ from quadmpc.firmware_sim.loop.runner import run_scenario
 from quadmpc.firmware_sim.loop.scenario import load_scenario
 from quadmpc.firmware_sim.reference.linear import ReferenceController, fallback, governed_error
 
-CAP = 5          # ADMM iterations per axis: x/y transients need up to ~130, so these fail often
+CAP = 5          # ADMM iterations per axis (configs/osqp.toml): x/y transients need up to ~130, so these fail often
 ANGLE_BOUND = 0.035 + 1e-4
 
 
 @pytest.fixture(scope="module")
 def tight():
-    return design(load_config(overrides=uniform_caps(CAP)))
+    return design(load_config("osqp", overrides=uniform_caps(CAP)))
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from conftest import SCENARIOS, solver_config
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES, ConfigError, load_config
 from quadmpc.codegen.design import design, heading_shrink
@@ -103,7 +103,7 @@ def test_ramp_reference_errors(tmp_path, table, message):
 def turning_lockstep(request):
     """Per solver: the twin flies t1_all and t1_all_yaw90 on the rigid body in the heading frame,
     both C builds get the same state and reference. Rows (python, double, float) per scenario."""
-    d = design(load_config(overrides={**HEADING, "qp": {"solver": request.param}}))
+    d = design(solver_config(request.param, HEADING))
     c_double = CController(generated_dir(d.config, "double"))
     c_float = CController(generated_dir(d.config, "float"))
     out = {}

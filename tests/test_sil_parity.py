@@ -8,7 +8,7 @@ import dataclasses
 import daqp
 import numpy as np
 import pytest
-from conftest import SCENARIOS
+from conftest import SCENARIOS, solver_config
 from quadmpc.codegen import status as st
 from quadmpc.codegen.config import AXES, load_config, uniform_caps
 from quadmpc.codegen.design import design
@@ -62,7 +62,6 @@ def start(d, scenario, controllers):
     return Plant(d.config.plant, d.config.Ts, rotor_bias=scenario.rotor_bias), scenario.x0_vector()
 
 
-AS = {"qp": {"solver": "active_set"}}
 
 
 def cap(ax, solver: str) -> int:
@@ -74,7 +73,7 @@ def cap(ax, solver: str) -> int:
 def lockstep(request, default_design):
     """Per solver ([qp] solver), the rows of every checked scenario: (Python, C double, C float,
     error of the Python's first input against the exact optimum per solved axis, a state row binds)."""
-    d = default_design if request.param == "osqp" else design(load_config(overrides=AS))
+    d = design(solver_config(request.param))
     c_double = CController(generated_dir(d.config, "double"))
     c_float = CController(generated_dir(d.config, "float"))
     out = {}
@@ -219,23 +218,23 @@ BRANCHES_AS_CAPPED = BRANCHES - {"fallback, plan ageing"} | {"capped: the next s
 @pytest.fixture(scope="module")
 def hostile(default_design):
     """Hostile locksteps: t1_all with a -0.2 rotor bias (beyond the d_max = 0.15 the z target
-    compensates) on the default design, and t1_all on a design capped at 5 iterations per axis
-    (most transient solves fail); the same two with the active-set solver (capped: its cap at 5,
-    so transients stop at the cap with a plan that is not primal feasible)."""
-    capped = design(load_config(overrides=uniform_caps(5)))
-    as_default = design(load_config(overrides=AS))
-    as_capped = design(load_config(overrides={**AS, "active_set": {"max_iter": {a: 5 for a in AXES}}}))
+    compensates) on the default design with OSQP, and t1_all on that design capped at 5 iterations
+    per axis (most transient solves fail); the same two with the active-set solver, the default's
+    (capped: its cap at 5, so transients stop at the cap with a plan that is not primal feasible)."""
+    osqp = design(solver_config("osqp"))
+    capped = design(solver_config("osqp", uniform_caps(5)))
+    as_capped = design(load_config(overrides={"active_set": {"max_iter": {a: 5 for a in AXES}}}))
     sc = load_scenario(SCENARIOS / "t1_all.toml")
     biased = dataclasses.replace(sc, rotor_bias=-0.2)
     out = {}
-    for name, d, scenario in (("default", default_design, biased), ("capped", capped, sc),
-                              ("active_set", as_default, biased), ("active_set capped", as_capped, sc)):
+    for name, d, scenario in (("osqp", osqp, biased), ("capped", capped, sc),
+                              ("active_set", default_design, biased), ("active_set capped", as_capped, sc)):
         out[name] = hostile_lockstep(d, CController(generated_dir(d.config, "double")),
                                      CController(generated_dir(d.config, "float")), scenario, 50)
     return out
 
 
-@pytest.mark.parametrize("name, branches", [("default", BRANCHES), ("capped", BRANCHES_CAPPED),
+@pytest.mark.parametrize("name, branches", [("osqp", BRANCHES), ("capped", BRANCHES_CAPPED),
                                             ("active_set", BRANCHES), ("active_set capped", BRANCHES_AS_CAPPED)])
 def test_double_build_equals_python_on_every_branch(hostile, name, branches):
     """Bad input, infeasible QPs, unconverged solves, plans aged by several steps, a bias beyond
@@ -251,7 +250,7 @@ def test_double_build_equals_python_on_every_branch(hostile, name, branches):
     assert branches <= reached, branches - reached
 
 
-@pytest.mark.parametrize("name", ["default", "capped", "active_set", "active_set capped"])
+@pytest.mark.parametrize("name", ["osqp", "capped", "active_set", "active_set capped"])
 def test_float_build_follows_python_on_every_branch(hostile, name):
     """The float build on the same hostile inputs: the same status on every axis and step, and
     rotor commands within 1e-3 of the Python twin's. One exception, the float active set on a QP

@@ -21,7 +21,7 @@ def d(default_design):
 @pytest.fixture(scope="module")
 def d_obs():
     """The design with estimator kind "observer": SPEC §3's pole-placement observer of z alone."""
-    return design(load_config(overrides={"estimator": {"kind": "observer"}}))
+    return design(load_config(overrides={"estimator": {"kind": "observer"}, "degraded": {"noise_level": 0}}))
 
 
 def rotor_limits(d):

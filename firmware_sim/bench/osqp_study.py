@@ -29,18 +29,18 @@ def _governed(caps: dict | None = None) -> dict:
     return {a: {"reference_rate": r, **({"max_iter": caps[a]} if caps else {})} for a, r in GOVERNOR.items()}
 
 
-# (label, base profile, overrides): the default's settings one change at a time, then the
+# (label, base profile, overrides): configs/osqp.toml's settings one change at a time, then the
 # governed profile with the caps that fit the budget (configs/flight_osqp.toml's).
 CANDIDATES = (
-    ("default: rho 0.3, eps 1e-4, caps 200", "default", {}),
-    ("eps 1e-3", "default", {"osqp": {"eps_abs": 1e-3, "eps_rel": 1e-3}}),
-    ("OSQP's defaults: rho 0.1, eps 1e-3", "default", {"osqp": {"rho": 0.1, "eps_abs": 1e-3, "eps_rel": 1e-3}}),
-    ("eps 1e-2", "default", {"osqp": LOOSE}),
-    ("eps 1e-2, rho 1", "default", {"osqp": {**LOOSE, "rho": 1.0}}),
-    ("eps 1e-2, no duality-gap check", "default", {"osqp": {**LOOSE, "check_dualgap": False}}),
-    ("eps 1e-4, governor, caps 6 / 6 / 2 / 2", "default",
+    ("configs/osqp.toml: rho 0.3, eps 1e-4, caps 200", "osqp", {}),
+    ("eps 1e-3", "osqp", {"osqp": {"eps_abs": 1e-3, "eps_rel": 1e-3}}),
+    ("OSQP's defaults: rho 0.1, eps 1e-3", "osqp", {"osqp": {"rho": 0.1, "eps_abs": 1e-3, "eps_rel": 1e-3}}),
+    ("eps 1e-2", "osqp", {"osqp": LOOSE}),
+    ("eps 1e-2, rho 1", "osqp", {"osqp": {**LOOSE, "rho": 1.0}}),
+    ("eps 1e-2, no duality-gap check", "osqp", {"osqp": {**LOOSE, "check_dualgap": False}}),
+    ("eps 1e-4, governor, caps 6 / 6 / 2 / 2", "osqp",
      {"axes": _governed({"x": 6, "y": 6, "z": 2, "yaw": 2})}),
-    ("eps 1e-2, no gap check, governor, caps 6 / 6 / 2 / 2", "default",
+    ("eps 1e-2, no gap check, governor, caps 6 / 6 / 2 / 2", "osqp",
      {"osqp": {**LOOSE, "check_dualgap": False}, "axes": _governed({"x": 6, "y": 6, "z": 2, "yaw": 2})}),
     ("configs/flight_osqp.toml", "flight_osqp", {}),
 )
@@ -48,7 +48,7 @@ CANDIDATES = (
 
 def fly(label: str, profile: str, overrides: dict, runs: int = RUNS, workers: int | None = None) -> dict:
     """One candidate in both campaigns: {campaign: {held_up, unsolved_fraction, iterations_max}}."""
-    cfg = load_config(profile, overrides={"qp": {"solver": "osqp"}, **overrides})
+    cfg = load_config(profile, overrides=overrides or None)
     out = {}
     for name in CAMPAIGNS:
         c = replace(load_campaign(name), config=cfg, runs=runs, name=f"{name}: {label}")
