@@ -135,12 +135,14 @@ def test_heading_double_build_equals_python(turning_lockstep, name):
         assert np.abs(rp.u - rf.u).max() <= 1e-3 and list(rp.status) == list(rf.status)
 
 
-def test_heading_twin_and_c_on_every_branch(default_design):
+def test_heading_twin_and_c_on_every_branch():
     """The hostile lockstep of tests/test_sil_parity.py in the heading frame: a NaN px (x and y
     both bad: each mixes both), an implausible vz, a NaN yaw reference and an infinite yaw rate (the
     heading held at its last good value), references 60 m away: the double build gives the twin's
-    inputs to 1e-6 with identical statuses, the float build within 1e-3."""
-    d = heading_design()
+    inputs to 1e-6 with identical statuses, the float build within 1e-3. With OSQP
+    (configs/osqp.toml): the active set's twin shrinks the tilt box with numpy's sine, which
+    tests/test_sil_parity.py's hostile study explains."""
+    d = heading_design("osqp")
     sc = dataclasses.replace(load_scenario(SCENARIOS / "t1_all.toml"), rotor_bias=-0.2)
     rows = hostile_lockstep(d, CController(generated_dir(d.config, "double")),
                             CController(generated_dir(d.config, "float")), sc, 50)

@@ -70,7 +70,7 @@ def cap(ax, solver: str) -> int:
 
 
 @pytest.fixture(scope="module", params=["osqp", "active_set"])
-def lockstep(request, default_design):
+def lockstep(request):
     """Per solver ([qp] solver), the rows of every checked scenario: (Python, C double, C float,
     error of the Python's first input against the exact optimum per solved axis, a state row binds)."""
     d = design(solver_config(request.param))
@@ -117,7 +117,7 @@ def test_float_build_stays_close(lockstep, name):
         assert list(rp.status) == list(rf.status)
 
 
-def test_parity_covers_binding_constraints_and_the_observer(lockstep, default_design):
+def test_parity_covers_binding_constraints_and_the_observer(lockstep):
     """The checked steps include solves where the pitch/roll bound binds (a state-box row active at
     the exact optimum of the x or y QP) and a converged, non-zero disturbance estimate."""
     rows = lockstep["d1_path"]
@@ -216,19 +216,25 @@ BRANCHES_AS_CAPPED = BRANCHES - {"fallback, plan ageing"} | {"capped: the next s
 
 
 @pytest.fixture(scope="module")
-def hostile(default_design):
+def hostile():
     """Hostile locksteps: t1_all with a -0.2 rotor bias (beyond the d_max = 0.15 the z target
     compensates) on the default design with OSQP, and t1_all on that design capped at 5 iterations
     per axis (most transient solves fail); the same two with the active-set solver, the default's
-    (capped: its cap at 5, so transients stop at the cap with a plan that is not primal feasible)."""
+    (capped: its cap at 5, so transients stop at the cap with a plan that is not primal feasible),
+    in the world frame: there the twin takes the C's steps bit for bit, while in the heading frame
+    the twin's tilt-box shrink (numpy's sine) and the C's differ in the last bits, which on these
+    infeasible QPs can end a degenerate solve apart (PRIMAL_INFEASIBLE in one, SOLVER_ERROR in the
+    other; both fall back)."""
     osqp = design(solver_config("osqp"))
     capped = design(solver_config("osqp", uniform_caps(5)))
-    as_capped = design(load_config(overrides={"active_set": {"max_iter": {a: 5 for a in AXES}}}))
+    world = {"design": {"xy_frame": "world"}}
+    as_world = design(load_config(overrides=world))
+    as_capped = design(load_config(overrides={**world, "active_set": {"max_iter": {a: 5 for a in AXES}}}))
     sc = load_scenario(SCENARIOS / "t1_all.toml")
     biased = dataclasses.replace(sc, rotor_bias=-0.2)
     out = {}
     for name, d, scenario in (("osqp", osqp, biased), ("capped", capped, sc),
-                              ("active_set", default_design, biased), ("active_set capped", as_capped, sc)):
+                              ("active_set", as_world, biased), ("active_set capped", as_capped, sc)):
         out[name] = hostile_lockstep(d, CController(generated_dir(d.config, "double")),
                                      CController(generated_dir(d.config, "float")), scenario, 50)
     return out

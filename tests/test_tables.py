@@ -44,6 +44,10 @@ BENCH_LINEAR = {"scenario": "p1_path", "steps": 200, "full_step": {
     "settings_study": [{"setting": "default", "iterations": {"median": 1, "p99": 33, "max": 199}, "solved_fraction": 0.997,
                         "error_p95": 2.9e-4, "error_max": 3.0e-3, "max_tilt_rad": 0.03336}]}
 
+BENCH_OSQP = [{"setting": "configs/flight_osqp.toml", **{c: {"runs": 200, "held_up": h, "unsolved_fraction": 0.0,
+               "iterations_max": {"x": 10, "y": 5, "z": 10, "yaw": 2}, "caps": {}}
+               for c, h in (("t1_nominal_c", 0.985), ("p1_nominal_c", 0.99))}}]
+
 
 def _nmpc(median, p99, mx):
     return {"time_us": {"median": median, "p99": p99, "max": mx}}
@@ -85,11 +89,11 @@ TARGET = {
 
 RESULTS = {"demo/t1_x/metrics.json": METRICS, "demo_crazyflie/t1_x/metrics.json": METRICS,
            "demo_x500/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
-           "campaigns/t1_gust_c10hz/summary.json": SUMMARY, "campaigns/t1_gust_nmpc/summary.json": SUMMARY,
+           "campaigns/t1_gust_c10hz/summary.json": SUMMARY, "campaigns/t1_gust_osqp/summary.json": SUMMARY, "campaigns/t1_gust_nmpc/summary.json": SUMMARY,
            "campaigns/t1_nominal_mujoco/summary.json": SUMMARY, "campaigns/t1_nominal_crazyflie/summary.json": SUMMARY,
            "campaigns/t1_nominal_x500/summary.json": SUMMARY,
            "bench_qp.json": BENCH_QP, "bench_linear.json": BENCH_LINEAR, "bench_nmpc.json": BENCH_NMPC,
-           "bench_peers.json": BENCH_PEERS, "target.json": TARGET}
+           "bench_peers.json": BENCH_PEERS, "bench_osqp.json": BENCH_OSQP, "target.json": TARGET}
 
 # a row each command prints from the results above: the table is built from the data
 DEMO_ROW = "| t1_x | 5.4 / 0.0 / 0.0 / – | 0.03 | 0.0000 / 0.0324 | 0.4674 / 0.9341 | 40 / 1778 / 2437 | 1 |"
@@ -105,6 +109,8 @@ ROWS = {
                                        "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind c10hz": "| t1_gust_c10hz | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
                                            "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
+    "quadmpc campaign-table --kind osqp": "| t1_gust_osqp | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
+                                          "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind nmpc": "| t1_gust_nmpc | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
                                           "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind mujoco": "| t1_nominal_mujoco | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
@@ -115,6 +121,8 @@ ROWS = {
                                           "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc bench --table --parts qp": "| x | 3.07 / 23.5, 15, 1e-07 | 3.03 / 19.4, 15, 3e-15 | 12 / 837, 200, 1e-02 | "
                                         "1.79 / 28.9, 31, 2e-15 | 13.4 / 54, 31, 2e-15 | 30.4 / 652, 200, – | 1.72× |",
+    "quadmpc bench --table --parts osqp": "| configs/flight_osqp.toml | 98.5 %, 0.00 %, 10 / 5 / 10 / 2 | "
+                                          "99.0 %, 0.00 %, 10 / 5 / 10 / 2 |",
     "quadmpc bench --table --parts linear": "| c_float | 39.5 / 814 / 1852 | 29.4 | 8.3× | 0.995 |",
     "quadmpc bench --table --parts nmpc": "| 50 | 72 / 123 / 156 µs | 75 / 143 / 179 µs | 4.2 / 16 / 30 ms | "
                                           "8.1 / 30 / 44 ms | 6.1 / 23 / 39 ms | 112× |",
