@@ -3,7 +3,7 @@ prints; nothing imports it.
 
     quadmpc config | design | noise-budget | generate | sil | demo | campaign | campaign-table | plot | report | bench | target | fuzz | mutate
 
---config takes a TOML file or a built-in config's name (default, flight, flight_osqp); a scenario is a TOML file
+--config takes a TOML file or a built-in config's name (default, flight, osqp, flight_osqp, ...); a scenario is a TOML file
 or a built-in scenario's name (t1_all, p1_path, ...). Outputs go where --out says, or under the
 current folder; builds go to the build cache (quadmpc.firmware_sim.paths).
 """
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
     from quadmpc.firmware_sim.loop.campaign import CAMPAIGN_KINDS
     parser = argparse.ArgumentParser(prog="quadmpc", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    config_help = "a config file, or a built-in config's name (default, flight, flight_osqp)"
+    config_help = "a config file, or a built-in config's name (default, flight, osqp, flight_osqp, ...)"
 
     def verb(name, func, help, config=True):
         p = sub.add_parser(name, help=help)

@@ -84,8 +84,8 @@ def samples(uncapped):
 
 
 def test_config_selects_and_validates_the_solver():
-    assert load_config().qp_solver == "osqp"
-    c = load_config(overrides={"qp": {"solver": "active_set"}, "active_set": {"max_iter": {"z": 7}}})
+    assert load_config().qp_solver == "active_set" and load_config("osqp").qp_solver == "osqp"
+    c = load_config(overrides={"active_set": {"max_iter": {"z": 7}}})
     assert c.qp_solver == "active_set" and c.active_set.max_iter["z"] == 7
     for over, words in [({"qp": {"solver": "daqp"}}, ["qp.solver", "'active_set'"]),
                         ({"active_set": {"max_iter": {"x": 0}}}, ["active_set.max_iter.x", "[1, 10000]"]),
@@ -221,10 +221,10 @@ def test_c_and_twin_take_the_same_steps(builds, samples, uncapped, axis, real):
 
 def test_iteration_counts_stay_below_the_caps(builds, samples, uncapped):
     """Cold and warm from the previous step's plan (the nominal successor): the double build's
-    counts below the configured caps, which the 1e5 samples of the benchmark set with a margin
-    (configs/default.toml); the float build's too wherever it solves (rounding can make it cycle,
-    and the cap then ends the solve)."""
-    caps = load_config().active_set.max_iter
+    counts below the host caps, which the 1e5 samples of the benchmark set with a margin
+    (configs/osqp.toml, the design these samples are of); the float build's too wherever it solves
+    (rounding can make it cycle, and the cap then ends the solve)."""
+    caps = load_config("osqp").active_set.max_iter
     for a in AXES:
         sampler, theta, ex = samples[a]
         qp = uncapped.axes[a].qp

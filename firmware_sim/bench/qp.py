@@ -11,7 +11,7 @@ DAQP, the generated OSQP and osqp-python, in one process pinned to one core.
    the x/y QPs of the flight profile (its l2_weight), under the key "flight", and on its
    degraded-sensing x/y QPs (the angle rows at [degraded] max_abs_angle), "flight_degraded".
 2. recorded (results/bench_qp.json): the axis QPs of the closed loops P1, R1 and T1 (recorded with
-   the Python reference controller of the default config, bench.linear.record), every solver
+   the Python reference controller of configs/osqp.toml, bench.linear.record), every solver
    warm-started along each sequence from its own last solution shifted one stage (DAQP through its
    working-set flags): per axis and solver the median / p99 / max time of the solve alone (C: timed
    in C; DAQP: its own solve_time, and its Python call; osqp-python: its update, warm start and solve
@@ -59,13 +59,14 @@ MARGIN = 1e-6                   # non-degenerate: other slacks and the active mu
 
 
 def active_set_config(overrides: dict | None = None, base: dict | None = None):
-    """A config with [qp] solver = "active_set": the default, or the effective tree `base` (e.g.
-    load_config("flight").effective), with overrides (tables merged one level deep)."""
+    """A config with [qp] solver = "active_set": on configs/osqp.toml's design (its slack weights,
+    l2 3e5: the QPs every solver of this bench sees), or on the effective tree `base` (e.g.
+    load_config("flight").effective, the default's l2 1e3), with overrides (tables merged one level
+    deep)."""
     over = {"qp": {"solver": "active_set"}}
     for key, value in (overrides or {}).items():
         over[key] = {**over.get(key, {}), **value}
-    if base is None:
-        return load_config(overrides=over)
+    base = load_config("osqp").effective if base is None else base
     tree = {key: dict(value) if isinstance(value, dict) else value for key, value in base.items()}
     for key, value in over.items():
         for k, v in value.items():
@@ -114,7 +115,7 @@ def degraded_view(d: Design) -> Design:
 
 def sampled(count: int = SAMPLES, seed: int = 0, axes=AXES, base: dict | None = None,
             degraded: bool = False) -> dict:
-    """Part 1 (see the module docstring), on `axes` of the default config or of the effective tree
+    """Part 1 (see the module docstring), on `axes` of configs/osqp.toml's design or of the effective tree
     `base` (e.g. with another [soft_constraints] l2_weight), caps lifted; degraded: the axes'
     [degraded] QPs (their feasible parameters: within the wider angle bound)."""
     cfg = uncapped_config(base)
