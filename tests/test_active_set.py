@@ -360,7 +360,8 @@ def test_generated_tree_needs_no_osqp_and_is_deterministic(as_trees):
     (a, ma), (b, mb) = as_trees["a"], as_trees["b"]
     assert not (a / "osqp").exists() and ma == mb
     assert {"quad_qp.h", "quad_qp.c", "quad_qp_data.c"} <= set(ma["files"])
-    assert "osqp" not in ma and ma["active_set"]["x"]["max_iter"] == load_config().active_set.max_iter["x"]
+    assert "osqp" not in ma
+    assert ma["active_set"]["x"]["max_iter"] == bench_qp.active_set_config().active_set.max_iter["x"]
     for rel in ma["files"]:
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     text = "".join((a / f).read_text() for f in ("quad_mpc.c", "quad_mpc.h", "Makefile"))

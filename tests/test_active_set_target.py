@@ -1,13 +1,12 @@
 """The linear MPC with the dual active-set solver on the Cortex-M4F target (issue 12, point 5): what
-`quadmpc target --parts linear_active_set` (configs/flight.toml) and `linear_active_set_10hz`
-(configs/flight_10hz.toml) write to results/target.json, against their targets. Instruction counts
+`quadmpc target --parts linear` (the default design, as configs/flight.toml flies it) and
+`linear_active_set_10hz` (configs/flight_10hz.toml) write to results/target.json, against their targets. Instruction counts
 are repeatable, so they are asserted."""
 import subprocess
 from pathlib import Path
 
 import pytest
 from quadmpc.codegen.config import load_config
-from quadmpc.firmware_sim.bench.qp import active_set_config
 from quadmpc.firmware_sim.host.linear import generated_dir
 from quadmpc.firmware_sim.target import build, measure
 from quadmpc.firmware_sim.target import toolchain as tools
@@ -26,11 +25,12 @@ def result(request):
 
 def test_build_is_clean_and_needs_only_float_libm():
     tools.ensure_toolchain()
-    fw = build.build_firmware(generated_dir(active_set_config(), "float"))
+    fw = build.build_firmware(generated_dir(load_config(), "float"))      # the default's, degraded sensing on
     assert fw.warnings == ""
     out = subprocess.run([tools.NM, "-u", str(fw.library)], capture_output=True, text=True, check=True).stdout
     external = {line.split()[-1] for line in out.splitlines() if line.strip() and ":" not in line}
-    external -= {f"quad_qp_{a}" for a in ("x", "y", "z", "yaw")} | {"quad_qp_solve"}   # its own objects
+    own = {f"quad_qp_{a}" for a in ("x", "y", "z", "yaw")} | {f"quad_qp_{a}_degraded" for a in ("x", "y")}
+    external -= own | {"quad_qp_solve"}   # its own objects
     assert external <= {"fmodf", "sqrtf", "memset", "memcpy"}, external
 
 

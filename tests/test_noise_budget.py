@@ -42,8 +42,8 @@ CASES = [
     # measurement, z from the pole-placement observer's d_hat)
     ("flight", {}, "y", 10.0, 0.0),
     ("flight", {}, "z", 1.0, 0.01),
-    (None, {"estimator": {"kind": "observer"}}, "x", 3.0, 0.0),
-    (None, {"estimator": {"kind": "observer"}}, "z", 1.0, 0.0),
+    ("osqp", {"estimator": {"kind": "observer"}}, "x", 3.0, 0.0),
+    ("osqp", {"estimator": {"kind": "observer"}}, "z", 1.0, 0.0),
 ]
 
 

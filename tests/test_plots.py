@@ -24,8 +24,9 @@ def test_run_figures(tmp_path, default_design):
 
 
 def test_run_that_fell_back(tmp_path):
-    """Cap 2 iterations: many solves fail; the status panel shows it and nothing raises."""
-    d = design(load_config(overrides=uniform_caps(2)))
+    """Cap 2 ADMM iterations (configs/osqp.toml): many solves fail; the status panel shows it and
+    nothing raises."""
+    d = design(load_config("osqp", overrides=uniform_caps(2)))
     m = _fly(d, "r1_x_pos", tmp_path / "fallback")
     assert m["status_counts"]["max_iter"] > 0
     assert [p.name for p in plot_run(tmp_path / "fallback", tmp_path / "figs")] == ["response.png"]

@@ -189,7 +189,7 @@ def test_an_integrators_build_keeps_ram_small(toolchain, formulation, limit_kb, 
     20.0 kB; the default soft angle bounds add 19 slacks and 57 rows to the x and y QPs (26.7 kB).
     const is right only while OSQP is generated in embedded mode 1 (vectors updated, matrices
     fixed)."""
-    cfg = load_config(overrides={"soft_constraints": {"enabled": formulation == "soft"}})
+    cfg = load_config("osqp", overrides={"soft_constraints": {"enabled": formulation == "soft"}})
     gen_dir = generated_dir(cfg, "float")
     configure = (gen_dir / "osqp" / "osqp_configure.h").read_text()
     assert re.search(r"^#define OSQP_EMBEDDED_MODE 1$", configure, re.M)
