@@ -38,6 +38,7 @@ CANDIDATES = (
     ("eps 1e-2", "osqp", {"osqp": LOOSE}),
     ("eps 1e-2, rho 1", "osqp", {"osqp": {**LOOSE, "rho": 1.0}}),
     ("eps 1e-2, no duality-gap check", "osqp", {"osqp": {**LOOSE, "check_dualgap": False}}),
+    ("eps 1e-2, rho 1, no gap check", "osqp", {"osqp": {**LOOSE, "rho": 1.0, "check_dualgap": False}}),
     ("eps 1e-4, governor, caps 6 / 6 / 2 / 2", "osqp",
      {"axes": _governed({"x": 6, "y": 6, "z": 2, "yaw": 2})}),
     ("eps 1e-2, no gap check, governor, caps 6 / 6 / 2 / 2", "osqp",
