@@ -94,8 +94,8 @@ C_MUTANTS = (
     Mutant("active set: a capped solve ages the plan instead of handing on its working set", C,
            "if (status == QUAD_MPC_MAX_ITER) {", "if (0) {", tests=("tests/test_active_set.py",)),
     Mutant("degraded sensing: the nominal QP at every noise level", C,
-           "status = quad_qp_solve(degraded_now[a] ? ax->qp_degraded : ax->qp,",
-           "status = quad_qp_solve(ax->qp,", tests=("tests/test_degraded.py",)),
+           "qp = *(degraded_now[a] ? ax->qp_degraded : ax->qp);",      # the heading frame's (the default)
+           "qp = *ax->qp;", tests=("tests/test_degraded.py",)),
     Mutant("degraded sensing: no hysteresis (the nominal QP at every dip below the entry level)", C,
            "    degraded_now[a] = ax->qp_degraded && (level >= ax->degraded_level || (degraded_now[a] && level >= ax->degraded_hold));",
            "    degraded_now[a] = ax->qp_degraded && level >= ax->degraded_level;", tests=("tests/test_degraded.py",)),
