@@ -544,10 +544,9 @@ def _build(tree: dict) -> Config:
                               # on: from 1 up to the entry level (hysteresis); off: unused
                               _number(dg, "hold_level", "degraded", lo=1 if noise_level else 0,
                                       hi=noise_level or math.inf, integer=True))
-    if degraded.noise_level and (qp_solver != "active_set" or estimator.kind != "kalman"):
-        raise ConfigError(f"'degraded.noise_level' = {degraded.noise_level} needs 'qp.solver' = 'active_set' and "
-                          f"'estimator.kind' = 'kalman' (got {qp_solver!r}, {estimator.kind!r}); 0 switches it off "
-                          f"(configs/osqp.toml: the default design with OSQP)")
+    if degraded.noise_level and estimator.kind != "kalman":
+        raise ConfigError(f"'degraded.noise_level' = {degraded.noise_level} needs 'estimator.kind' = 'kalman' "
+                          f"(got {estimator.kind!r}): the noise levels are the Kalman filters'; 0 switches it off")
     lim = tree["limits"]
     limits = LimitsConfig(**{k: _number(lim, k, "limits", lo=0.0, lo_open=True) for k in lim})
     nm = tree["nmpc"]

@@ -69,6 +69,17 @@ def _numbers(a, real: str) -> list:
     return [c_number(v, real) for v in np.asarray(a, dtype=float).ravel()]
 
 
+def _degraded_constants(ax, real: str) -> list | None:
+    """[cl; cu] of an axis' degraded QP for OSQP (None: no degraded sensing); its maps Ml, Mu are the
+    nominal QP's, so only the constants are stored."""
+    wide = ax.degraded_qp
+    if wide is None:
+        return None
+    if not (np.array_equal(wide.Ml, ax.qp.Ml) and np.array_equal(wide.Mu, ax.qp.Mu)):
+        raise ValueError(f"axis {ax.name}: the degraded QP's bound maps differ from the nominal one's")
+    return _numbers(np.concatenate((wide.cl, wide.cu)), real)
+
+
 def _axis_context(d: Design, a: str, real: str) -> dict:
     ax = d.axes[a]
     qp, est = ax.qp, ax.estimator
@@ -99,6 +110,7 @@ def _axis_context(d: Design, a: str, real: str) -> dict:
         K=_numbers(ax.K, real), Kv=_numbers(qp.Kv, real),
         Ml=[", ".join(_numbers(row, real)) for row in qp.Ml], cl=_numbers(qp.cl, real),
         Mu=[", ".join(_numbers(row, real)) for row in qp.Mu], cu=_numbers(qp.cu, real),
+        c_degraded=_degraded_constants(ax, real) if osqp else None,
         rate_step=c_number(ax.reference_step, real),
         nf=ax.Xf.Xf.H.shape[0], Hf=[", ".join(_numbers(row, real)) for row in ax.Xf.Xf.H],
         hf=_numbers(ax.Xf.Xf.h, real),

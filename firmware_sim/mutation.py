@@ -96,6 +96,9 @@ C_MUTANTS = (
     Mutant("degraded sensing: the nominal QP at every noise level", C,
            "qp = *(degraded_now[a] ? ax->qp_degraded : ax->qp);",      # the heading frame's (the default)
            "qp = *ax->qp;", tests=("tests/test_degraded.py",)),
+    Mutant("degraded sensing (OSQP): the nominal upper bounds at every noise level", C,
+           "affine(ax->Mu, degraded_now[a] ? ax->qp_degraded + ax->nc : ax->cu, theta, ax->nc, ax->nt, qp_u);",
+           "affine(ax->Mu, ax->cu, theta, ax->nc, ax->nt, qp_u);", tests=("tests/test_degraded.py",)),
     Mutant("degraded sensing: no hysteresis (the nominal QP at every dip below the entry level)", C,
            "    degraded_now[a] = ax->qp_degraded && (level >= ax->degraded_level || (degraded_now[a] && level >= ax->degraded_hold));",
            "    degraded_now[a] = ax->qp_degraded && level >= ax->degraded_level;", tests=("tests/test_degraded.py",)),

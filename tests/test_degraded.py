@@ -27,7 +27,6 @@ def flight():
     ({"degraded": {"hold_level": 0}}, ("'degraded.hold_level' = 0", "[1, 3]")),     # on: 1 up to noise_level
     ({"degraded": {"hold_level": 4}}, ("'degraded.hold_level' = 4", "[1, 3]")),
     ({"degraded": {"noise_level": 0, "hold_level": -1}}, ("'degraded.hold_level' = -1", "[0, inf]")),
-    ({"qp": {"solver": "osqp"}}, ("'degraded.noise_level' = 3", "'qp.solver'")),
     ({"estimator": {"kind": "observer", "noise_levels": 4}}, ("'degraded.noise_level' = 3", "'estimator.kind'")),
 ])
 def test_bad_config_names_the_key_and_what_is_allowed(overrides, names):
@@ -82,11 +81,19 @@ def held(ax, levels) -> list[bool]:
     return out
 
 
-def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_steps(flight):
+@pytest.fixture(scope="module", params=["flight", "flight_osqp"])
+def either(request):
+    """The flight profile with either QP solver: the active set, or OSQP (configs/flight_osqp.toml),
+    whose degraded QP is the nominal one with the wider angle rows' bound constants."""
+    return design(load_config(request.param))
+
+
+def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_steps(either):
     """At 10x noise x and y hold noise level 3 after the first second, so they solve the degraded
     QP, and keep it through the dips to level 2 (hold_level, on both axes in this draw): the twin
     with [degraded] off takes other steps (the wider bound changes its decisions), and the C double
-    build takes the twin's steps (status, iterations, axis inputs to 1e-6)."""
+    build takes the twin's steps (status, iterations, axis inputs to 1e-6), with either solver."""
+    flight = either
     rows = lockstep(flight, TEN_X)
     for a in ("x", "y"):
         ax = flight.axes[a]
@@ -94,7 +101,8 @@ def test_ten_times_the_noise_flies_the_wider_bound_and_the_c_takes_the_twins_ste
         assert sum(lv[a] >= ax.degraded_level for _, _, lv in rows) >= 25, a
         assert sum(held(ax, [lv[a] for _, _, lv in rows])) >= 1, a
     assert_c_equals_twin(rows)
-    off = lockstep(design(load_config("flight", overrides={"degraded": {"noise_level": 0}})), TEN_X)
+    tree = flight.config.effective
+    off = lockstep(design(load_config(overrides={**tree, "degraded": {**tree["degraded"], "noise_level": 0}})), TEN_X)
     assert max(np.abs(r.v - o.v).max() for (r, _, _), (o, _, _) in zip(rows, off)) > 0.01
 
 

@@ -190,7 +190,7 @@ class ReferenceController:
         if self.active_set:
             z, y, status, iterations = self.solve_active_set(a, theta)
         else:
-            q, l, u = ax.qp.vectors(x0, xs, us)
+            q, l, u = (ax.degraded_qp if self.degraded[a] else ax.qp).vectors(x0, xs, us)
             if self.shrinks(a):
                 dl, du = ax.qp.shrunk_state_rows(self.shrink)
                 l, u = l + dl, u + du
