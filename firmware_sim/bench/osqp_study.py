@@ -25,8 +25,8 @@ GOVERNOR = {"x": 0.5, "y": 0.5, "z": 1.0, "yaw": 1.0}     # configs/flight_osqp.
 LOOSE = {"eps_abs": 1e-2, "eps_rel": 1e-2}
 
 
-def _governed(caps: dict | None = None) -> dict:
-    return {a: {"reference_rate": r, **({"max_iter": caps[a]} if caps else {})} for a, r in GOVERNOR.items()}
+def _governed(caps: dict) -> dict:
+    return {a: {"reference_rate": r, "max_iter": caps[a]} for a, r in GOVERNOR.items()}
 
 
 # (label, base profile, overrides): configs/osqp.toml's settings one change at a time, then the
