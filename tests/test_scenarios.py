@@ -108,7 +108,7 @@ def test_offset_free_z_on_the_path(fly, controller):
     assert np.abs((noest.x[:, z] - noest.ref[:, r]) - e_clean)[after].min() > 1e-2
 
 
-@pytest.fixture(scope="module", params=("flight", "flight_osqp"))
+@pytest.fixture(scope="module", params=("flight", "flight_osqp", "osqp_host"))
 def flight_design(request):
     return design(load_config(request.param))
 
@@ -117,7 +117,8 @@ def flight_design(request):
 def test_flight_profile_meets_spec(flight_design, name):
     """The flight profiles, configs/flight.toml (the active-set solver, default responses) and
     configs/flight_osqp.toml (OSQP, iteration caps that fit 50 Hz on the target, reference
-    governor): SPEC §5 still holds — every axis settled within 8 s on R1/T1, constraints hold, D1's z
+    governor) and configs/osqp_host.toml (OSQP without a governor, host caps; at configs/osqp.toml's
+    eps 1e-4 and duality-gap check x/y moves fall back): SPEC §5 still holds — every axis settled within 8 s on R1/T1, constraints hold, D1's z
     offset under 1 mm — and at most UNSOLVED axis steps fall back."""
     sc = load_scenario(SCENARIOS / f"{name}.toml")
     run = run_scenario(sc, ReferenceController(flight_design), flight_design.config.plant, flight_design.config.Ts)
@@ -128,3 +129,19 @@ def test_flight_profile_meets_spec(flight_design, name):
         assert all(t is not None and t <= 8.0 for t in m["settling_time_s"].values())
     if name.startswith("d1"):
         assert m["final_error"]["z"] < 1e-3
+
+
+@pytest.mark.parametrize("name", ["r1_x_pos", "r1_y_neg", "t1_all"])
+def test_osqp_without_a_governor_in_c(name):
+    """configs/osqp_host.toml in the generated C (float): OSQP without a governor solves every axis
+    step of an x/y move and SPEC §5 holds. Its residuals are checked at 1e-2, so ADMM's first input
+    leaves the box by up to 3e-3 (measured); the applied input is projected onto it, so the axis
+    inputs stay inside to INPUT_TOL and the rotors get their merge unclipped."""
+    from quadmpc.firmware_sim.host.linear import CController, generated_dir
+    d = design(load_config("osqp_host"))
+    run = run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), CController(generated_dir(d.config, "float")),
+                       d.config.plant, d.config.Ts)
+    m = compute_metrics(run)
+    assert constraints_hold(d, run, m)
+    assert (run.status != 0).sum() == 0
+    assert all(t is not None and t <= 8.0 for t in m["settling_time_s"].values())

@@ -84,10 +84,11 @@ from tqdm import tqdm
 
 # The campaigns of SPEC §7 (campaigns/*.toml), in the order the tables show them: the nominal level
 # on T1 and P1, then each stress level on T1, each for the linear C (c: the flight profile; c10hz: the
-# same at 10 Hz, configs/flight_10hz.toml; osqp: with OSQP, configs/flight_osqp.toml) and the NMPC;
+# same at 10 Hz, configs/flight_10hz.toml; osqp: with OSQP, configs/flight_osqp.toml; osqp_host: OSQP
+# without a governor, configs/osqp_host.toml) and the NMPC;
 # and the nominal levels of c flown against MuJoCo (mujoco: the independent engine, where it agrees
 # with the rigid-body plant) and by the presets.
-CAMPAIGN_KINDS = ("c", "c10hz", "osqp", "nmpc", "mujoco", "crazyflie", "x500")
+CAMPAIGN_KINDS = ("c", "c10hz", "osqp", "osqp_host", "nmpc", "mujoco", "crazyflie", "x500")
 NOMINAL_ONLY = ("mujoco", "crazyflie", "x500")    # kinds flown at the nominal levels only (MuJoCo, the presets)
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",

@@ -205,6 +205,8 @@ class ReferenceController:
         if status == st.SOLVED:
             v = ax.qp.first_input(theta, z)
             if math.isfinite(v) and st.within_input_box(v, ax.input_lo, ax.input_hi):
+                if not self.active_set:     # ADMM keeps the box to its eps; the applied input keeps it
+                    v = min(max(v, ax.input_lo), ax.input_hi)
                 self.last_v[a] = v
                 self.plan[a] = (z.copy(), y.copy())
                 self.plan_age[a] = 0
