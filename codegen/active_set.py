@@ -15,6 +15,14 @@ origin) inside every bound, which costs a float build its accuracy. The solver f
 sets of G, checks the plan w = -M[W]' lam on the unit rows M and returns z = rinv w + zc (the
 linear term q is constant: a slack's l1 weight), of which the controller needs only z_0.
 
+In a design with a long QP (more than LONG_QP rows: a 100 Hz terminal set gives the x/y QPs 345
+rows, 268 of them facets of Xf) most rows lie on the terminal state, M_i = g_i' Phi_r for the facets
+i (g_i = S_i Hf_i, Phi_r = Phi R^-1, n x nz): their values -G[i, W] lam are then -g_i' xi with
+xi = sum over W of lam_q C_q, C = Phi_r M' (n x nc): n multiply-adds a row and n a member of W
+instead of one a row and member (factored, every axis of such a design; G stays for the
+factorization). The generated solver has that path where it packs G (codegen.emit_qp), past the
+same count.
+
 A float build stores what its final check reads (M, the bounds' maps, rinv, zc) in two parts,
 hi + lo (split): the check's compensated residuals then see the data to twice float's precision, and
 its refined plan is the exact data's optimum to about 1e-12 where the float data's own optimum is
@@ -29,7 +37,7 @@ times 1e-12: errors up to 5e-8 in double.)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,6 +49,9 @@ from .mpc_qp import MpcQp
 # One step leaves the flight profile's float x/y plans within 2.7e-4 / 1.2e-4 over the 1e5 samples
 # of `quadmpc bench --parts qp`, two within 3.2e-6 / 1.4e-6 (the p95 is 5.5e-8 either way).
 REFINE_STEPS = 2
+# Past this many rows in any axis, a design's QPs are long: G packed (codegen.emit_qp) and every
+# axis' terminal rows factored (the module docstring).
+LONG_QP = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +75,9 @@ class ActiveSetQp:
                            # holds at hover (theta = 0) with z = 0, the hover plan of a prestabilized QP
     max_iter: int          # iteration cap per solve ([active_set.max_iter])
     tolerances: dict       # "float" / "double" -> config.ActiveSetTolerances
+    t0: int                # rows t0.. get their values through the terminal state (factored); nc: none
+    TG: np.ndarray         # (nc - t0, n) g_i = S_i Hf_i of those rows
+    TC: np.ndarray         # (n, nc) C = Phi R^-1 M' (n x 0 when t0 = nc)
 
     def deviation(self, theta: np.ndarray) -> np.ndarray:
         """p = [x0 - xs, xs, us] of theta = [x0, xs, us] (nt,)."""
@@ -134,4 +148,14 @@ def active_set_qp(qp: MpcQp, max_iter: int, tolerances: dict) -> ActiveSetQp:
     eu = np.where(upper, S * (qp.cu + shift), np.inf)
     cold = np.where(qp.cu == 0, 1.0, 0.0) - np.where(qp.cl == 0, 1.0, 0.0)
     return ActiveSetQp(n, qp.nz, qp.nc, 2 * n + 1, G, M, E, el, eu, 1.0 / r, -qp.cq / h, r, S, cold, max_iter,
-                       tolerances)
+                       tolerances, qp.nc, np.zeros((0, n)), np.zeros((n, 0)))
+
+
+def factored(q: ActiveSetQp, qp: MpcQp) -> ActiveSetQp:
+    """q (the least-distance form of qp) with its terminal rows' values through the terminal state
+    (the module docstring): t0, TG = g, TC = C."""
+    terminal = qp.rows["terminal"]
+    if terminal.stop != q.nc:
+        raise ValueError(f"axis {qp.name}: the terminal rows must come last")
+    t0 = terminal.start
+    return replace(q, t0=t0, TG=q.row_scale[t0:, None] * qp.Hf, TC=exact_product(qp.Phi * q.rinv, q.M.T))

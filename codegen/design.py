@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .active_set import ActiveSetQp, active_set_qp
+from .active_set import LONG_QP, ActiveSetQp, active_set_qp, factored
 from .config import AXES, Config, ConfigError, override
 from .estimator import Estimator, kalman_filter, output_observer
 from .input_box import InputBox, input_box
@@ -316,6 +316,9 @@ def design(config: Config) -> Design:
     ib = input_box(config)
     S = split_rows(np.array([subs[a].T for a in AXES]))
     axes = {a: _axis(config, subs[a], float(ib.lo[a]), float(ib.hi[a]), S[i]) for i, a in enumerate(AXES)}
+    if max(ax.active_set.nc for ax in axes.values()) > LONG_QP:
+        axes = {a: replace(ax, active_set=factored(ax.active_set, ax.qp),
+                           degraded=ax.degraded and factored(ax.degraded, ax.degraded_qp)) for a, ax in axes.items()}
     return Design(config, hover_input(config.plant), ib, axes, config.delay_steps)
 
 

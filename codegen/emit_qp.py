@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .active_set import REFINE_STEPS, split
+from .active_set import LONG_QP, REFINE_STEPS, split
 from .config import AXES
 from .design import Design
 from .output import c_number
@@ -21,12 +21,14 @@ def _numbers(a, real: str) -> list:
 
 
 ONE_BYTE_COLUMNS = 256     # the sparse rows index their columns with one byte
-# Past this many rows the Gram matrix is kept once, its lower triangle packed by rows, instead of
-# dense and again as sparse rows (whose columns then no longer fit a byte): a 100 Hz terminal set
-# gives the x/y QPs 345 rows, whose dense and sparse Gram matrices (0.48 + 0.64 MB in float) would
-# not fit a flight controller's 1 MB of flash; packed they take 0.24 MB. Below it the sparse rows
-# skip G's zeros.
-PACKED_ABOVE = ONE_BYTE_COLUMNS
+# Past this many rows (a long QP, codegen.active_set) the Gram matrix is kept once, its lower
+# triangle packed by rows, instead of dense and again as sparse rows (whose columns then no longer
+# fit a byte): a 100 Hz terminal set gives the x/y QPs 345 rows, whose dense and sparse Gram
+# matrices (0.48 + 0.64 MB in float) would not fit a flight controller's 1 MB of flash; packed they
+# take 0.24 MB. Below it the sparse rows skip G's zeros. The packed solver has the factored
+# terminal rows' path, which the design takes past the same count.
+PACKED_ABOVE = LONG_QP
+assert PACKED_ABOVE <= ONE_BYTE_COLUMNS
 
 
 def _sparse(A: np.ndarray, name: str, real: str) -> dict:
@@ -63,8 +65,10 @@ def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
     degraded = None if g is None else dict(**_two_parts({"el": g.el, "eu": g.eu}, real),
                                             cold=[str(int(s)) for s in g.cold])
     gram = {} if packed else _sparse(q.G, "g", real)
+    factored = dict(t0=q.t0, tg=[", ".join(_numbers(row, real)) for row in q.TG],
+                    tc=[", ".join(_numbers(row, real)) for row in q.TC] if q.t0 < q.nc else [])
     rows = [q.G[i, :i + 1] for i in range(q.nc)] if packed else q.G
-    return dict(**_sparse(M_hi, "m", real), **gram, **parts, mlo=mlo, name=a, ne=len(ecol),
+    return dict(**_sparse(M_hi, "m", real), **gram, **parts, **factored, mlo=mlo, name=a, ne=len(ecol),
                 degraded=degraded,
                 ecol=[str(c) for c in ecol], n=q.n, nz=q.nz, nc=q.nc, nt=q.nt, max_iter=q.max_iter,
                 G=[", ".join(_numbers(row, real)) for row in rows], G_size=sum(len(r) for r in rows),
@@ -74,6 +78,8 @@ def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
 
 def qp_context(d: Design, real: str) -> dict:
     packed = max(d.axes[a].active_set.nc for a in AXES) > PACKED_ABOVE
+    if not packed and any(d.axes[a].active_set.t0 < d.axes[a].active_set.nc for a in AXES):
+        raise ValueError("factored terminal rows need the packed solver")
     axes = [_axis_context(d, a, real, packed) for a in AXES]
     tol = d.config.active_set.tolerances[real]
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),

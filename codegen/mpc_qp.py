@@ -68,6 +68,8 @@ class MpcQp:
     Kv: np.ndarray         # (nt,) first input v_0 = Kv theta + z[0]
     rows: dict             # constraint rows: name -> Block for "input", "state", "slack", "terminal"
     variables: dict        # decision entries: name -> Block for "input" (c), "slack"
+    Hf: np.ndarray         # (nf, n) the terminal rows' facets: A[terminal] = Hf Phi (each entry rounded)
+    Phi: np.ndarray        # (n, nz) the terminal state's map of the decisions, dx_N = Sx_N dx0 + Phi z
 
     @property
     def nz(self) -> int:
@@ -250,4 +252,5 @@ def build_qp(name: str, A: np.ndarray, B: np.ndarray, K: np.ndarray, N: int,
     Kv = np.concatenate((K[0], -K[0], [1.0]))
     variables = {"input": Block(0, N, 1), "slack": Block(N, nz, m)}
     return MpcQp(name, N, n, r(P), r(np.vstack(A_rows)), np.zeros((nz, nt)), r(cq), r(np.vstack(Ml)),
-                 r(np.concatenate(cl)), r(np.vstack(Mu)), r(np.concatenate(cu)), r(Kv), rows, variables)
+                 r(np.concatenate(cl)), r(np.vstack(Mu)), r(np.concatenate(cu)), r(Kv), rows, variables,
+                 Xf.H, np.hstack((SuN, np.zeros((n, ns)))))

@@ -226,7 +226,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
         return bool(np.any(np.abs(res) > primal_tol + ulps * (np.abs(bw) + size)))
     cap = qp.max_iter if max_iter is None else max_iter
     nc, nz = qp.nc, qp.nz
-    G = qp.G.astype(dt)
+    G, TG, TC = qp.G.astype(dt), qp.TG.astype(dt), qp.TC.astype(dt)
     (M, M_lo), (E, E_lo), (el, el_lo), (eu, eu_lo) = (split(a, real) for a in (qp.M, qp.E, qp.el, qp.eu))
     data = (nc, M, M_lo, *split(qp.rinv, real), *split(qp.zc, real))     # what the plan z is formed from
     theta = np.asarray(theta).astype(dt)
@@ -299,9 +299,7 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             fresh = False
             continue
         f.lam = list(lam_star)
-        y = np.zeros(nc, dtype=dt)
-        for q in range(k):
-            y = y - f.lam[q] * G[f.W[q]]
+        y = _values(f, G, TG, TC, qp.t0, dt)
         drift, size = dt(0), dt(1)
         for q in range(k):
             drift = max(drift, abs(y[f.W[q]] - b[q]))
@@ -354,6 +352,23 @@ def solve(qp: ActiveSetQp, theta: np.ndarray, warm: np.ndarray | None = None, re
             swap_in = swap_out = None
         else:
             pending, pending_side, pending_lam = i, side, dt(0)
+
+
+def _values(f: _Factor, G: np.ndarray, TG: np.ndarray, TC: np.ndarray, t0: int, dt) -> np.ndarray:
+    """y = -G[:, W] lam (nc,), W in order; rows t0.. (Xf's facets of a long QP) as -g_i' xi with
+    xi = sum of lam_q C[:, W_q] (codegen.active_set), as the C's gram_values."""
+    nc = G.shape[0]
+    y = np.zeros(nc, dtype=dt)
+    xi = np.zeros(TC.shape[0], dtype=dt)
+    for q, r in enumerate(f.W):
+        y[:t0] = y[:t0] - f.lam[q] * G[r, :t0]
+        if t0 < nc:
+            xi = xi + f.lam[q] * TC[:, r]
+    acc = np.zeros(nc - t0, dtype=dt)
+    for j in range(len(xi)):
+        acc = acc + TG[:, j] * xi[j]
+    y[t0:] = -acc
+    return y
 
 
 def _most_violated(y, lo, hi, W: list, tol) -> tuple[int, int]:
