@@ -54,7 +54,8 @@ def _two_parts(vectors: dict, real: str) -> dict:
 def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
     """One axis' data; what the final check reads in two parts (split: hi as the real type
     rounds it, lo the rest), the lo arrays named with _lo (mlo: M's values). packed: G as its lower
-    triangle by rows (G, no sparse g rows), else dense (G) and as sparse rows (g)."""
+    triangle by rows (G) and its rows before the terminal ones, G[:t0, :t0], as sparse rows (g), else
+    dense (G) and as sparse rows (g)."""
     q = d.axes[a].active_set
     ecol = np.flatnonzero(np.any(q.E != 0, axis=0))      # the other parameters move no bound
     E_hi, E_lo = split(q.E[:, ecol].T, real)
@@ -64,9 +65,9 @@ def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
     g = d.axes[a].degraded                        # only its bounds and cold set differ (codegen.design)
     degraded = None if g is None else dict(**_two_parts({"el": g.el, "eu": g.eu}, real),
                                             cold=[str(int(s)) for s in g.cold])
-    gram = {} if packed else _sparse(q.G, "g", real)
+    gram = _sparse(q.G[:q.t0, :q.t0] if packed else q.G, "g", real)
     factored = dict(t0=q.t0, tg=[", ".join(_numbers(row, real)) for row in q.TG],
-                    tc=[", ".join(_numbers(row, real)) for row in q.TC] if q.t0 < q.nc else [])
+                    tc=[", ".join(_numbers(row, real)) for row in q.TC] if packed else [])
     rows = [q.G[i, :i + 1] for i in range(q.nc)] if packed else q.G
     return dict(**_sparse(M_hi, "m", real), **gram, **parts, **factored, mlo=mlo, name=a, ne=len(ecol),
                 degraded=degraded,
@@ -78,8 +79,8 @@ def _axis_context(d: Design, a: str, real: str, packed: bool) -> dict:
 
 def qp_context(d: Design, real: str) -> dict:
     packed = max(d.axes[a].active_set.nc for a in AXES) > PACKED_ABOVE
-    if not packed and any(d.axes[a].active_set.t0 < d.axes[a].active_set.nc for a in AXES):
-        raise ValueError("factored terminal rows need the packed solver")
+    if any((d.axes[a].active_set.t0 < d.axes[a].active_set.nc) != packed for a in AXES):
+        raise ValueError("the packed solver takes every axis' terminal rows factored, the other none")
     axes = [_axis_context(d, a, real, packed) for a in AXES]
     tol = d.config.active_set.tolerances[real]
     return dict(config_hash=d.config.hash, real=real, axes=axes, max_nz=max(a["nz"] for a in axes),

@@ -390,13 +390,18 @@ def test_generated_c_compiles_clean_and_uses_no_heap(as_trees, which, tmp_path):
 def test_the_packed_gram_of_long_qps_takes_the_twins_steps(real):
     """Past 256 rows (the Crazyflie preset's 100 Hz terminal sets give its x/y QPs 345) the C keeps
     each Gram matrix once, its lower triangle packed by rows (the dense and sparse copies would not
-    fit 1 MB of flash): the same statuses, iterations, working sets and plans as the twin, which
-    reads the full matrix, bit for bit, cold and warm (a few samples: the twin's loops are slow)."""
+    fit 1 MB of flash), the rows before the terminal ones sparse, and takes the terminal rows' values
+    through the terminal state (every axis of the design): the same statuses, iterations, working
+    sets and plans as the twin, which reads the full matrix, bit for bit, cold and warm (a few
+    samples: the twin's loops are slow)."""
     d = design(bench_qp.uncapped_config(load_config("crazyflie").effective))
     gen = generated_dir(d.config, real)
     data = (gen / "quad_qp_data.c").read_text()
-    assert "lower triangle by rows" in data and "_grow" not in data
     assert max(d.axes[a].active_set.nc for a in AXES) > 256
+    assert "lower triangle by rows" in data
+    for a in AXES:
+        t0 = d.axes[a].active_set.t0
+        assert t0 < d.axes[a].active_set.nc and f"{a}_grow[{t0 + 1}]" in data and f"{a}_tg[" in data
     c = ActiveSetC(gen)
     for axis in ("x", "yaw"):
         aq, qp = d.axes[axis].active_set, d.axes[axis].qp
@@ -409,3 +414,7 @@ def test_the_packed_gram_of_long_qps_takes_the_twins_steps(real):
                 sol = twin.solve(aq, t, None if w is None else w[i], real=real)
                 assert (sol.status, sol.iterations) == (r["status"][i], r["iterations"][i])
                 assert (sol.signs == r["set"][i]).all() and sol.z0 == r["z0"][i] and (sol.z == r["z"][i]).all()
+                if real == "double":   # the factored values are G's: the twin on the plain Gram rows agrees
+                    plain = twin.solve(replace(aq, t0=aq.nc, TG=aq.TG[:0], TC=aq.TC[:, :0]), t,
+                                       None if w is None else w[i], real=real)
+                    assert plain.status == st.SOLVED and np.abs(plain.z - sol.z).max() < 1e-9
