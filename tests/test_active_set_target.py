@@ -54,3 +54,23 @@ def test_every_axis_at_its_cap_fits_the_budget(result):
     assert result["measured_at_cap"] == {"x": True, "y": True, "z": True, "yaw": cfg.Ts == 0.1}
     assert result["every_axis_at_cap"] <= cfg.target.budget_instructions
     assert result["ram_bytes"] <= RAM_TARGET
+
+
+@pytest.fixture(scope="module")
+def crazyflie():
+    tools.ensure_toolchain()
+    return measure.measure_linear_active_set("crazyflie")
+
+
+def test_the_crazyflie_fits_half_a_100_hz_period(crazyflie):
+    """configs/crazyflie.toml on its STM32F405 (issue 26): every step of P1, R1 and T1 and every axis
+    at its cap within half a 100 Hz period (840 k instructions; its 345-row x/y QPs fit through
+    their factored terminal rows, codegen/active_set.py), RAM within 64 kB, the PIL bit-identical."""
+    cfg = load_config("crazyflie")
+    assert cfg.target.budget_instructions == 840e3
+    assert crazyflie["caps"] == cfg.active_set.max_iter
+    assert crazyflie["instructions_per_step"]["max"] <= cfg.target.budget_instructions
+    assert crazyflie["every_axis_at_cap"] <= cfg.target.budget_instructions
+    assert crazyflie["ram_bytes"] <= cfg.target.ram_bytes
+    p = crazyflie["parity_vs_host_float"]
+    assert p["max_abs_du"] == 0.0 and p["steps_with_other_status"] == 0 and p["steps_with_other_iterations"] == 0
