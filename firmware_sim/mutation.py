@@ -133,6 +133,8 @@ C_MUTANTS = (
     Mutant("active set: the final check reads M's high part only", QP,
            "add_product(&b, &c, -m, wj, -(m * w_lo[qp->mcol[j]] + qp->mlo[j] * wj));",
            "add_product(&b, &c, -m, wj, -(m * w_lo[qp->mcol[j]]));", tests=("tests/test_active_set.py",)),
+    Mutant("active set (long QPs): a working-set member's terminal state left out of the facet rows' values", QP,
+           "xi[j] = xi[j] + l * qp->tc[j * nc + r];", "xi[j] = xi[j];", tests=("tests/test_active_set.py",)),
     Mutant("active set: the bounds' low parts dropped", QP,
            "return (acc - v) + low;", "return 0;", tests=("tests/test_active_set.py",)),
     Mutant("active set: rows near their bound rechecked only to the primal tolerance", QP,
