@@ -197,6 +197,29 @@ class NmpcConfig:
 
 
 @dataclass(frozen=True)
+class NmpcEkfConfig:
+    """The rti NMPC's extended Kalman filter (config [nmpc] estimator = "ekf", [nmpc.ekf]; see
+    templates/nmpc/ekf.c.j2)."""
+    rate_sigma: float            # measurement noise sigma, rad/s
+    angle_sigma: float           # rad
+    velocity_sigma: float        # m/s
+    position_sigma: float        # m
+    input_sigma: float           # process noise on each rotor command over a sample (command units)
+    disturbance_sigma: float     # random walk of each rotor's input disturbance per sample
+    initial_disturbance_sigma: float  # of each rotor's disturbance at a (re)start
+    gate_sigmas: float           # a measurement whose innovation exceeds this many sigma is rejected
+    reinit_after: int            # steps in a row with most measurements rejected before a restart
+
+    @property
+    def measurement_sigmas(self) -> tuple:
+        """(12,) in the state order [w, angles, v, p]."""
+        return (self.rate_sigma,) * 3 + (self.angle_sigma,) * 3 + (self.velocity_sigma,) * 3 + (self.position_sigma,) * 3
+
+
+NMPC_ESTIMATORS = ("none", "ekf")
+
+
+@dataclass(frozen=True)
 class TargetConfig:
     """The flight controller the C must fit (config [target])."""
     cpu_hz: float            # core clock
@@ -238,13 +261,21 @@ class Config:
     active_set: ActiveSetConfig
     limits: LimitsConfig
     nmpc: NmpcConfig
+    nmpc_ekf: NmpcEkfConfig | None   # [nmpc] estimator = "ekf": its settings; "none": None
     target: TargetConfig
     effective: dict      # the merged TOML tree, for --show and the hash
 
     @property
     def hash(self) -> str:
-        """SHA-256 of the effective config (canonical JSON), first 16 hex digits."""
-        text = json.dumps(self.effective, sort_keys=True, separators=(",", ":"), default=str)
+        """SHA-256 of the effective config (canonical JSON), first 16 hex digits. With the NMPC's
+        estimator off its keys generate nothing, so they are left out: such a config keeps the hash
+        (and the pinned generated trees) it had before the option existed."""
+        tree = self.effective
+        if self.nmpc_ekf is None:
+            tree = copy.deepcopy(tree)
+            for key in ("estimator", "ekf"):
+                tree["nmpc"].pop(key)
+        text = json.dumps(tree, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -589,6 +620,7 @@ def _build(tree: dict) -> Config:
     if not nmpc.qp_rho_min <= nmpc.qp_rho <= nmpc.qp_rho_max:
         raise ConfigError(f"'nmpc.qp_rho' = {nmpc.qp_rho!r} must lie in [nmpc.qp_rho_min, nmpc.qp_rho_max] = "
                           f"[{nmpc.qp_rho_min}, {nmpc.qp_rho_max}]")
+    nmpc_ekf = _nmpc_ekf(nm)
     t = tree["target"]
     target = TargetConfig(
         cpu_hz=_number(t, "cpu_hz", "target", lo=0.0, lo_open=True),
@@ -597,7 +629,21 @@ def _build(tree: dict) -> Config:
         ram_bytes=_number(t, "ram_bytes", "target", lo=1, integer=True),
     )
     return Config(plant, Ts, d["input_box"], round_digits, delay_steps, d["xy_frame"], axes, observer, sensors, estimator, osqp,
-                  soft, degraded, qp_solver, active_set, limits, nmpc, target, tree)
+                  soft, degraded, qp_solver, active_set, limits, nmpc, nmpc_ekf, target, tree)
+
+
+def _nmpc_ekf(nm: dict) -> NmpcEkfConfig | None:
+    """[nmpc] estimator and [nmpc.ekf]: the EKF's settings, None when the estimator is "none" (its
+    settings are checked either way, so a bad value is found before it is switched on)."""
+    if nm["estimator"] not in NMPC_ESTIMATORS:
+        raise ConfigError(f"'nmpc.estimator' = {nm['estimator']!r}; allowed: {', '.join(map(repr, NMPC_ESTIMATORS))}")
+    ek = nm["ekf"]
+    sigma = {k: _number(ek, k, "nmpc.ekf", lo=0.0, hi=1e3, lo_open=True)
+             for k in ("rate_sigma", "angle_sigma", "velocity_sigma", "position_sigma", "input_sigma",
+                       "disturbance_sigma", "initial_disturbance_sigma")}
+    ekf = NmpcEkfConfig(**sigma, gate_sigmas=_number(ek, "gate_sigmas", "nmpc.ekf", lo=1.0, hi=1e6, lo_open=True),
+                        reinit_after=_number(ek, "reinit_after", "nmpc.ekf", lo=1, hi=1000, integer=True))
+    return ekf if nm["estimator"] == "ekf" else None
 
 
 def uniform_caps(cap: int) -> dict:

@@ -273,6 +273,7 @@ def write_tree(d: Design, out: Path, real: str = "float", with_nmpc: bool = Fals
     with_nmpc = with_nmpc and not nmpc_skipped
     ctx["flight"] = with_nmpc
     ctx["handback_after"] = d.config.nmpc.handback_after
+    ctx["nmpc_ekf"] = d.config.nmpc_ekf is not None
     for name in ("quad_mpc.h", "quad_mpc.c", "Makefile"):
         (out / name).write_text(env.get_template(f"linear/{name}.j2").render(**ctx))
     if with_nmpc:

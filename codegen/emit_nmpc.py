@@ -36,6 +36,7 @@ from .nmpc_problem import (
     YAW,
     NmpcProblem,
     build_nlp,
+    ekf_prediction,
     nmpc_problem,
     reference_bounds,
     rk4_jacobian,
@@ -89,6 +90,18 @@ def a_pattern(structure, real: str) -> dict:
                 na=sum(e.var is not None for e in structure))
 
 
+def ekf_context(prob: NmpcProblem, real: str) -> dict | None:
+    """The EKF's numbers for templates/nmpc/ekf.c.j2 (variances, the gate squared), None when off."""
+    e = prob.ekf
+    if e is None:
+        return None
+    num = lambda v: c_number(v, real)          # noqa: E731
+    return dict(meas_var=[num(v * v) for v in e.measurement_sigmas], input_var=num(e.input_sigma ** 2),
+                dist_var=num(e.disturbance_sigma ** 2),
+                dist_var0=num(e.initial_disturbance_sigma ** 2), gate2=num(e.gate_sigmas ** 2),
+                reinit_after=e.reinit_after)
+
+
 def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) -> dict:
     s = prob.settings
     num = lambda v: c_number(v, real)          # noqa: E731
@@ -100,7 +113,7 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
         x_bound=[num(v) for v in state_bounds(prob.limits)],
         ref_bound=[num(v) for v in reference_bounds(prob.limits)],
         statuses=sorted(st.NAMES.items()), soft_limit=num(prob.soft_limit),
-        max_position_error=num(prob.max_position_error), delay_steps=prob.delay_steps,
+        max_position_error=num(prob.max_position_error), delay_steps=prob.delay_steps, ekf=ekf_context(prob, real),
     )
     if solver == "rti":
         return dict(
@@ -128,7 +141,9 @@ def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) 
 
 def _manifest(prob: NmpcProblem, solver: str, real: str, config_hash: str, out: Path) -> dict:
     files = manifest_files(out)
+    ekf = {} if prob.ekf is None else {"ekf": dict(vars(prob.ekf))}
     return {
+        **ekf,
         "generator": "quadmpc nmpc",
         "config_hash": config_hash,
         "solver": solver,
@@ -148,13 +163,17 @@ def write_nmpc_tree(prob: NmpcProblem, solver: str, real: str, config_hash: str,
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if real not in REALS:
         raise ValueError(f"real must be one of {REALS}, got {real!r}")
+    if solver == "sqp" and prob.ekf is not None:
+        raise ConfigError("'nmpc.estimator' = 'ekf' with 'nmpc.solver' = 'sqp': only the rti NMPC has the EKF; "
+                          "use solver = 'rti' or estimator = 'none'")
     if solver == "sqp" and prob.delay_steps:
         raise ConfigError(f"'design.delay_steps' = {prob.delay_steps} with 'nmpc.solver' = 'sqp': only the rti NMPC "
                           "predicts the command in flight; use solver = 'rti'")
     out.mkdir(parents=True)
     if solver == "rti":
         model = "quad_nmpc_model"
-        _casadi_generate([rk4_jacobian(prob.plant, prob.h, prob.model)[0]], model, out, real)
+        ekf = [] if prob.ekf is None else [ekf_prediction(prob.plant, prob.Ts, prob.model)]
+        _casadi_generate([rk4_jacobian(prob.plant, prob.h, prob.model)[0]] + ekf, model, out, real)
     else:
         model = "quad_nmpc_nlp"
         _casadi_generate(list(sqp_functions(prob)), model, out, real)

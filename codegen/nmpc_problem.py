@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .config import Config, ConfigError, LimitsConfig, NmpcConfig, PlantConfig
+from .config import Config, ConfigError, LimitsConfig, NmpcConfig, NmpcEkfConfig, PlantConfig
 from .model import IDX, STATE_NAMES, common_hover, dynamics_casadi, wrap_angle
 
 NX, NU = len(STATE_NAMES), 4
@@ -59,6 +59,7 @@ class NmpcProblem:
     model: str = "seed"          # the prediction model ([nmpc] model): "seed" or "rigid"
     delay_steps: int = 0         # [design] delay_steps: 1, the rti C plans from the state the command in
                                  # flight reaches a sample from now
+    ekf: NmpcEkfConfig | None = None  # [nmpc] estimator = "ekf": the rti C plans from its EKF's estimate
 
     @property
     def soft(self) -> bool:
@@ -90,7 +91,7 @@ def nmpc_problem(config: Config, N: int | None = None) -> NmpcProblem:
                        u_min=p.u_min, u_max=p.u_max, soft_weight=nm.soft_angle_weight,
                        soft_limit=nm.soft_angle_limit,
                        max_position_error=nm.max_position_error,
-                       settings=nm, model=nm.model, delay_steps=config.delay_steps)
+                       settings=nm, model=nm.model, delay_steps=config.delay_steps, ekf=config.nmpc_ekf)
 
 
 def rk4(plant: PlantConfig, h: float, model: str = "seed") -> ca.Function:
@@ -105,6 +106,22 @@ def rk4(plant: PlantConfig, h: float, model: str = "seed") -> ca.Function:
     k4 = f(x + h * k3, u)
     xn = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return ca.Function("quad_nmpc_rk4", [x, u], [xn], ["x", "u"], ["x_next"])
+
+
+NS = NX + NU                     # EKF state: [x (12), d (4)], d the input disturbance of each rotor
+
+
+def ekf_prediction(plant: PlantConfig, Ts: float, model: str = "seed") -> ca.Function:
+    """The EKF's prediction over one sample on the NMPC's model: 'quad_nmpc_ekf_predict'(s[16], u[4])
+    -> (s_next[16], F[16x16] dense column-major), s = [x; d], the plant seeing u + d (a rotor bias or
+    gain error) and d constant: s_next = [RK4(x, u + d, Ts); d], F = d s_next / d s."""
+    F = rk4(plant, Ts, model)
+    s = ca.SX.sym("s", NS)
+    u = ca.SX.sym("u", NU)
+    d = s[NX:]
+    sn = ca.vertcat(F(s[:NX], u + d), d)
+    return ca.Function("quad_nmpc_ekf_predict", [s, u], [sn, ca.densify(ca.jacobian(sn, s))], ["s", "u"],
+                       ["s_next", "F"])
 
 
 @dataclass(frozen=True)
