@@ -10,7 +10,8 @@ Controllers (`make_nmpc_controller`), each handing over to the linear MPCs:
 
 Every StepResult carries the one NMPC status on all four axis entries and the iteration count
 (rti: ADMM iterations; sqp: SQP iterations; IPOPT: its iterations) likewise; d_hat is the linear
-MPCs' while they are in control, else 0 (the NMPC has no disturbance estimator). For the C controllers solve_time_c_us comes from CLOCK_MONOTONIC
+MPCs' while they are in control, else 0 (the NMPC's own EKF, [nmpc] estimator = "ekf", reports through
+NmpcC.estimate). For the C controllers solve_time_c_us comes from CLOCK_MONOTONIC
 read around quad_nmpc_step inside the extension (a host-only shim, not part of the generated C).
 
 The generated C keeps its state in static memory, so all instances built from identical sources
@@ -155,6 +156,13 @@ class NmpcC:
         return u, dict(status=nmpc.status, fallback=nmpc.fallback, iterations=nmpc.iterations,
                        kkt=float(nmpc.kkt), linear_in_control=linear,
                        d_hat=float(self._info.linear.d_hat) if linear else 0.0), float(t_us)
+
+    def estimate(self) -> tuple[np.ndarray, int]:
+        """[nmpc] estimator = "ekf": the EKF's estimate s = [x (12), d (4)] after the last step and the
+        number of that step's measurements it rejected (-1: no estimate), quad_nmpc_estimate."""
+        s = self.ffi.new("quad_real[16]")
+        rejected = self.lib.quad_nmpc_estimate(s)
+        return np.array([s[i] for i in range(16)]), int(rejected)
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> StepResult:
         u, info, t_us = self.step_raw(x, ref)
