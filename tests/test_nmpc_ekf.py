@@ -186,3 +186,17 @@ def test_estimator_off_keeps_the_config_hash_and_on_changes_it(tmp_path):
     assert load_config(overrides={"nmpc": {"estimator": "ekf"}}).hash != load_config().hash
     with pytest.raises(ConfigError, match="nmpc.estimator"):
         generate_nmpc(load_config(overrides={"nmpc": {"estimator": "ekf"}}), tmp_path / "sqp", solver="sqp", N=5)
+
+
+def test_ekf_with_one_sample_of_delay_in_the_flight_controller():
+    """Scenario: t1_all_delay (the rotors get each command one sample late) with every rotor biased
+    by -0.1, [design] delay_steps = 1, flown by the flight controller (quad_flight_step: the linear
+    MPCs take over whenever the NMPC does not solve, and quad_nmpc_applied tells the EKF what they sent).
+    Property: the EKF predicts with the command the rotors actually held (the one before the last),
+    so the flight ends offset-free: every final position error below 1 cm (measured 0.5 mm; 0.71 m in
+    z with estimator = "none"), every NMPC step solved, the rotor commands within their limits."""
+    cfg = load_config(overrides={"nmpc": {"estimator": "ekf", "model": "rigid"}, "design": {"delay_steps": 1}})
+    ctl = NmpcC(cfg, "rti", "float", N, handover=True)
+    run = run_scenario(dataclasses.replace(load_scenario("t1_all_delay"), rotor_bias=-0.1), ctl, cfg.plant, cfg.Ts)
+    assert _final_error(run).max() < 0.01, _final_error(run)
+    assert np.all(run.status == st.SOLVED) and _safe(run.u)
