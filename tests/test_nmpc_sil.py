@@ -321,6 +321,26 @@ def test_the_rigid_body_nmpc_flies_t1_all_on_mujoco():
     assert all(settled["rigid"].values()) and not (settled["seed"]["x"] or settled["seed"]["y"]), settled
 
 
+
+@pytest.mark.parametrize("name, plant", [("t1_all", "mujoco"), ("d1_t1_all", "rigid")])
+def test_the_nmpc_profile_settles_within_its_soft_limit_and_without_offset(name, plant):
+    """configs/nmpc.toml (the rigid-body model, the EKF, soft roll/pitch limits of 0.03 rad, a 1 m
+    reference governor; N = 50), the rti C (float). Scenarios: t1_all against MuJoCo's rigid body
+    (issue 27's acceptance), and d1_t1_all (every rotor biased by -0.1) on the rigid body.
+    Property: every axis settles within 8 s, roll and pitch stay within the soft limit + 0.01 rad,
+    the rotors within their limits, every step solves, and every final position error is below
+    1 cm (the EKF's disturbance estimate: without it the bias leaves 0.34 m, tests/test_nmpc_ekf.py).
+    Measured: t1_all on MuJoCo 6.6 / 6.4 / 4.6 / 4.2 s, 0.0300 rad, at most 1.8 mm off; d1_t1_all
+    6.6 / 6.4 / 4.4 / 4.4 s, 0.0303 rad, 1.8 mm."""
+    c = load_config("nmpc")
+    d = design(c)
+    run, m = fly(name, make_controller("nmpc", d, "float"), d, plant)
+    assert all(s is not None and s <= 8.0 for s in m["settling_time_s"].values()), m["settling_time_s"]
+    assert max(m["max_abs_roll_rad"], m["max_abs_pitch_rad"]) <= c.nmpc.soft_angle_limit + 0.01
+    assert 0.0 <= m["rotor_min"] and m["rotor_max"] <= c.plant.u_max
+    assert m["status_counts"]["solved"] == 4 * len(run.t)
+    assert max(m["final_error"][a] for a in ("x", "y", "z")) < 0.01, m["final_error"]
+
 def test_the_command_in_flight_is_the_one_named_applied():
     """With one sample of delay, quad_nmpc_applied names the command in flight (what the flight
     controller calls after its linear MPCs flew a sample): the next step plans from the state that
