@@ -222,6 +222,9 @@ def _target_row(part: str, r: dict) -> list:
     if part == "nmpc":
         return [f"configs/default.toml, N = {r['N']}", r["iteration_cost"]["every_step_at_default_cap_max"],
                 max(s["parity_vs_host_float"]["max_abs_du"] for s in r["scenarios"].values())]
+    if part == "nmpc_50":
+        return [f"{r['config']}, N = {r['N']}", r["every_step_at_cap"]["max"],
+                max(s["parity_vs_host_float"]["max_abs_du"] for s in r["scenarios"].values())]
     return [r["config"], r["every_axis_at_cap"], r["parity_vs_host_float"]["max_abs_du"]]
 
 

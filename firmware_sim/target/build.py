@@ -25,6 +25,7 @@ from quadmpc.firmware_sim.target.toolchain import (
     CFLAGS,
     LDFLAGS,
     NM,
+    NMPC_OPT,
     OPT,
     OWN_CFLAGS,
     ensure_toolchain,
@@ -39,11 +40,12 @@ class Kind:
     defines: tuple                  # for firmware.c
     make_goal: tuple = ()           # the generated Makefile's goal (default: its first)
     headers: tuple = (".",)         # folders of the tree the firmware includes from
+    opt: str = OPT                  # optimization level (toolchain.py says why)
 
 
 # by the "generator" entry of the generated tree's manifest.json
 KINDS = {"quadmpc": Kind("linear", "libquad_mpc.a", ()),
-         "quadmpc nmpc": Kind("nmpc", "libquad_nmpc.a", ("-DPIL_NMPC",))}
+         "quadmpc nmpc": Kind("nmpc", "libquad_nmpc.a", ("-DPIL_NMPC",), opt=NMPC_OPT)}
 # a whole tree (linear, nmpc/ and quad_flight.c): the NMPC handing over to the linear MPCs
 FLIGHT = Kind("flight", "libquad_flight.a", ("-DPIL_FLIGHT",), ("flight",), (".", "nmpc"))
 
@@ -127,15 +129,15 @@ def _build(out: Path, cflags: tuple, kind: Kind) -> None:
     (out / "build.log").write_text("".join(diagnostics))
 
 
-def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False, flight: bool = False) -> Firmware:
+def build_firmware(gen_dir: Path, opt: str | None = None, profiling: bool = False, flight: bool = False) -> Firmware:
     """Cross-compile the controller generated in gen_dir (float build; the linear MPC or the
     NMPC, as its manifest says; with `flight`, the flight controller of a whole tree) with its own
     Makefile and link it with the firmware. Built from a
     checked copy of gen_dir in a temporary folder, then moved to target/<key> (key:
     manifest, firmware sources, flags) in the build cache, where later calls find it. The NMPC's Makefile adds its
-    real_cflags itself; in a float build they are already among CFLAGS."""
+    real_cflags itself; in a float build they are already among CFLAGS. opt: the optimization
+    level, None for the controller's own (Kind.opt)."""
     ensure_toolchain()
-    cflags = (opt,) + CFLAGS + (("-DQUAD_MPC_PROFILING",) if profiling else ())
     own = [FIRMWARE / name for name in ("firmware.c", "startup.s", "stm32f405.ld")]
     root = cache_dir("target")
     tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=root))
@@ -147,6 +149,7 @@ def build_firmware(gen_dir: Path, opt: str = OPT, profiling: bool = False, fligh
             raise ValueError(f"{gen_dir} holds no flight controller (generate it with the NMPC)")
         if kind.name != "linear" and (profiling or manifest["real"] != "float"):
             raise ValueError("the NMPC and flight firmware are float builds without profiling")
+        cflags = (opt or kind.opt,) + CFLAGS + (("-DQUAD_MPC_PROFILING",) if profiling else ())
         out = root / _key(tree_digest(tmp / "src"), *own, " ".join(cflags), kind.name)
         if not (out / "firmware.elf").exists():
             _build(tmp, cflags, kind)

@@ -286,19 +286,20 @@ def nmpc_footprint(config, N: int) -> dict:
     return dict({"N": N, "links": True}, **{k: fp[k] for k in keys}, image_ram_bytes=fp["image"]["ram_bytes"])
 
 
-def nmpc_capped_config(cap: int, rho_updates: int | None = 0):
-    """The default config with ADMM tolerances no QP reaches, so that every rti step runs exactly
-    `cap` ADMM iterations; rho updates (refactorizations) off unless told otherwise (None: the
-    default's)."""
+def nmpc_capped_config(cap: int, rho_updates: int | None = 0, base: str | None = None):
+    """The default config (or `base`) with ADMM tolerances no QP reaches, so that every rti step
+    runs exactly `cap` ADMM iterations; rho updates (refactorizations) off unless told otherwise
+    (None: the config's own)."""
     nmpc = {"qp_tol": 1e-30, "qp_tol_rel": 0.0, "qp_max_iter": cap}
     if rho_updates is not None:
         nmpc["qp_rho_updates"] = rho_updates
-    return load_config(overrides={"nmpc": nmpc})
+    return load_config(base, overrides={"nmpc": nmpc})
 
 
-def nmpc_capped_counts(config, N: int, states: np.ndarray, refs: np.ndarray) -> np.ndarray:
-    """Instructions per step (K,) of a capped NMPC variant at horizon N over the given states."""
-    fw = build_firmware(nmpc_source(config, N))
+def nmpc_capped_counts(config, N: int, states: np.ndarray, refs: np.ndarray, opt: str | None = None) -> np.ndarray:
+    """Instructions per step (K,) of a capped NMPC variant at horizon N over the given states
+    (opt: the optimization level, None for the NMPC's own)."""
+    fw = build_firmware(nmpc_source(config, N), opt=opt)
     return counts_at_cap(fw, [config.nmpc.qp_max_iter] * 4, states, refs)[0]
 
 
@@ -396,6 +397,39 @@ def measure_nmpc() -> dict:
         if nmpc_links(cfg, N):
             other = nmpc_lockstep(cfg, d, N, ("n1_x",))
             result["horizons"][str(N)] = _nmpc_costs(other, ("n1_x",), cfg.target.budget_instructions)
+    return result
+
+
+NMPC_TARGET = "nmpc_target"         # the config of the NMPC at N = 50 within the budget
+
+
+def measure_nmpc_50() -> dict:
+    """The default's NMPC at N = 50 as configs/nmpc_target.toml caps it, in lockstep with the host
+    float build on NMPC_SCENARIOS: instructions per step, steps over the [target] budget, steps
+    solved, parity, footprint; every one of those steps forced to the caps (tolerances no QP
+    reaches), at the NMPC's optimization level and at the others'."""
+    ensure_toolchain()
+    cfg = load_config(NMPC_TARGET)
+    d = design(cfg)
+    N, budget = cfg.nmpc.N, cfg.target.budget_instructions
+    runs = nmpc_lockstep(cfg, d, N, NMPC_SCENARIOS)
+    result = {"config": _config_label(NMPC_TARGET), "N": N, "budget": budget, "solver": "rti", "real": "float",
+              "cflags": list(runs["firmware"].cflags),
+              "caps": {"qp_max_iter": cfg.nmpc.qp_max_iter, "qp_rho_updates": cfg.nmpc.qp_rho_updates}}
+    result.update(footprint(runs["firmware"], runs["stack"][0]))
+    result.update(_nmpc_costs(runs, NMPC_SCENARIOS, budget))
+    status = np.concatenate([runs[n]["status_pil"][:, 0] for n in NMPC_SCENARIOS])
+    result["steps_solved"] = float((status == 0).mean())
+    x = np.concatenate([runs[n]["x"] for n in NMPC_SCENARIOS])
+    ref = np.concatenate([runs[n]["ref"] for n in NMPC_SCENARIOS])
+    capped = nmpc_capped_config(cfg.nmpc.qp_max_iter, cfg.nmpc.qp_rho_updates, NMPC_TARGET)
+    study = {}
+    for opt in ("-O2", "-O3"):
+        fw = build_firmware(nmpc_source(capped, N), opt=opt)
+        study[opt] = dict(stats(counts_at_cap(fw, [capped.nmpc.qp_max_iter] * 4, x, ref)[0]),
+                          flash_bytes=footprint(fw, 0)["flash_bytes"])
+    result["every_step_at_cap"] = study[runs["firmware"].cflags[0]]
+    result["optimization_study"] = study
     return result
 
 
@@ -561,6 +595,7 @@ def _keep(parts: dict, out: Path | None = None) -> dict:
 
 
 MEASUREMENTS = {"linear": measure_linear_active_set, "linear_osqp": measure_linear_osqp, "nmpc": measure_nmpc,
+                "nmpc_50": measure_nmpc_50,
                 "linear_active_set_10hz": partial(measure_linear_active_set, "flight_10hz")}
 
 

@@ -11,6 +11,8 @@ def print_report(results: dict) -> None:
         print_linear_osqp_report(results["linear_osqp"])
     if "nmpc" in results:
         print_nmpc_report(results["nmpc"])
+    if "nmpc_50" in results:
+        print_nmpc_50_report(results["nmpc_50"])
 
 
 def print_linear_active_set_report(r: dict) -> None:
@@ -73,10 +75,9 @@ def print_linear_osqp_report(r: dict) -> None:
         print(f"  {opt}: instructions per step median {v['median']:.0f} max {v['max']:.0f}, flash {v['flash_bytes']} B")
 
 
-def print_nmpc_report(r: dict) -> None:
-    """The numbers of measure_nmpc() as a short table."""
-    ins, c = r["instructions_per_step"], r["iteration_cost"]
-    _print_footprint(f"NMPC {r['solver']} {r['real']}, N = {r['N']}", r)
+def _print_nmpc_steps(r: dict) -> None:
+    """Instructions per step over the scenarios and per scenario, with iterations and parity."""
+    ins = r["instructions_per_step"]
     print(f"instructions per step on {', '.join(ins['scenarios'])} ({ins['steps']} steps): median {ins['median']:.0f}, "
           f"p99 {ins['p99']:.0f}, max {ins['max']:.0f}; {r['steps_over_budget']} steps over the budget of "
           f"{r['budget']:.0f}")
@@ -87,6 +88,13 @@ def print_nmpc_report(r: dict) -> None:
               f"{v['iterations']['max']:.0f}; PIL vs host float: max |du| {p['max_abs_du']:.2e}"
               f"{' (bit-identical)' if p['bit_identical'] else ''}, steps with other status "
               f"{p['steps_with_other_status']}, other iterations {p['steps_with_other_iterations']}")
+
+
+def print_nmpc_report(r: dict) -> None:
+    """The numbers of measure_nmpc() as a short table."""
+    c = r["iteration_cost"]
+    _print_footprint(f"NMPC {r['solver']} {r['real']}, N = {r['N']}", r)
+    _print_nmpc_steps(r)
     print(f"per ADMM iteration {c['per_iteration']:.0f}, fixed {c['fixed']:.0f}; every step at the default cap "
           f"{c['default_cap']}: {c['every_step_at_default_cap_max']:.0f}; cap within the budget "
           f"{c['cap_within_budget']} (measured {c['every_step_at_that_cap_max']:.0f}; n1_x flown with it: "
@@ -101,3 +109,14 @@ def print_nmpc_report(r: dict) -> None:
     for N, h in r["horizons"].items():
         v = h["instructions_per_step"]
         print(f"  N = {N:>3} on n1_x: instructions per step median {v['median']:.0f}, max {v['max']:.0f}")
+
+
+def print_nmpc_50_report(r: dict) -> None:
+    """The numbers of measure_nmpc_50() as a short table."""
+    caps = r["caps"]
+    _print_footprint(f"NMPC {r['solver']} {r['real']}, N = {r['N']} ({r['config']})", r)
+    _print_nmpc_steps(r)
+    print(f"steps solved {r['steps_solved']:.1%}; every step at the caps ({caps['qp_max_iter']} ADMM iterations, "
+          f"{caps['qp_rho_updates']} rho updates): max {r['every_step_at_cap']['max']:.0f} of {r['budget']:.0f}")
+    for opt, v in r["optimization_study"].items():
+        print(f"  {opt}: every step at the caps max {v['max']:.0f}, flash {v['flash_bytes']} B")

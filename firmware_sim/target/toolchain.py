@@ -31,6 +31,10 @@ CFLAGS = ARCH_FLAGS + ("-ffp-contract=off", "-fsingle-precision-constant", "-ffu
 # once) saves 6.5% but triples OSQP's code, which on the chip would outgrow the 1 kB ART cache
 # in front of the flash's wait states.
 OPT = "-O2"
+# The rti NMPC's products (A'v, B'v, K dx: short unrolled kernels called per stage from the Riccati
+# passes) inline only at -O3: at N = 50 it saves 16 % of a step at its caps for 14 kB more flash
+# (`quadmpc target --parts nmpc_50`, its optimization_study).
+NMPC_OPT = "-O3"
 OWN_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror")
 LDFLAGS = ("--specs=nano.specs", "-nostartfiles", "-Wl,--gc-sections")
 
