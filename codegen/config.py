@@ -209,6 +209,8 @@ class NmpcEkfConfig:
     initial_disturbance_sigma: float  # of each rotor's disturbance at a (re)start
     gate_sigmas: float           # a measurement whose innovation exceeds this many sigma is rejected
     reinit_after: int            # steps in a row with most measurements rejected before a restart
+    noise_forgetting: float      # noise adaptation: forgetting of its running mean per sample
+    max_noise_scale: float       # the largest factor on the angle, velocity and position variances
 
     @property
     def measurement_sigmas(self) -> tuple:
@@ -642,7 +644,9 @@ def _nmpc_ekf(nm: dict) -> NmpcEkfConfig | None:
              for k in ("rate_sigma", "angle_sigma", "velocity_sigma", "position_sigma", "input_sigma",
                        "disturbance_sigma", "initial_disturbance_sigma")}
     ekf = NmpcEkfConfig(**sigma, gate_sigmas=_number(ek, "gate_sigmas", "nmpc.ekf", lo=1.0, hi=1e6, lo_open=True),
-                        reinit_after=_number(ek, "reinit_after", "nmpc.ekf", lo=1, hi=1000, integer=True))
+                        reinit_after=_number(ek, "reinit_after", "nmpc.ekf", lo=1, hi=1000, integer=True),
+                        noise_forgetting=_number(ek, "noise_forgetting", "nmpc.ekf", lo=0.0, hi=1.0, lo_open=True),
+                        max_noise_scale=_number(ek, "max_noise_scale", "nmpc.ekf", lo=1.0, hi=1e6))
     return ekf if nm["estimator"] == "ekf" else None
 
 

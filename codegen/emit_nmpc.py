@@ -99,7 +99,8 @@ def ekf_context(prob: NmpcProblem, real: str) -> dict | None:
     return dict(meas_var=[num(v * v) for v in e.measurement_sigmas], input_var=num(e.input_sigma ** 2),
                 dist_var=num(e.disturbance_sigma ** 2),
                 dist_var0=num(e.initial_disturbance_sigma ** 2), gate2=num(e.gate_sigmas ** 2),
-                reinit_after=e.reinit_after)
+                reinit_after=e.reinit_after, noise_forgetting=num(e.noise_forgetting),
+                max_noise_scale=num(e.max_noise_scale))
 
 
 def render_context(prob: NmpcProblem, solver: str, real: str, config_hash: str) -> dict:
