@@ -38,6 +38,7 @@ C = "templates/linear/quad_mpc.c.j2"
 QP = "templates/qp/quad_qp.c.j2"
 RTI = "templates/nmpc/quad_nmpc_rti.c.j2"
 COMMON = "templates/nmpc/common.c.j2"
+EKF = "templates/nmpc/ekf.c.j2"
 
 
 @dataclass(frozen=True)
@@ -184,6 +185,10 @@ C_MUTANTS = (
            "out[3] = x[YAW] + (d - TWO_PI * ceil((d - PI_) / TWO_PI));", "out[3] = ref[3];", NMPC_TESTS),
     Mutant("nmpc: bad input accepted", COMMON,
            "if (!isfinite(x[i]) || fabs(x[i]) > X_BOUND[i]) return 0;", "", NMPC_TESTS),
+    Mutant("nmpc ekf: the noise not adapted to", EKF,
+           "scale = clip(noise_mean[g], 1, NOISE_MAX);", "scale = 1;", ("tests/test_nmpc_ekf.py",)),
+    Mutant("nmpc ekf: the gyro's noise not adapted to", EKF,
+           "for (i = 0; i < GROUPS; ++i) adapt_noise(i, x);", "adapt_noise(1, x);", ("tests/test_nmpc_ekf.py",)),
 )
 
 # cosmic-ray's operators kept (the others are variants that rarely say more: x + y -> x << y, ...)

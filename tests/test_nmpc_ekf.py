@@ -122,6 +122,35 @@ def test_ekf_rejects_a_glitch(controllers, name):
     assert _final_error(run).max() < 0.01
 
 
+def _estimate_errors(ctl, noise):
+    """RMS errors of the estimated angles (roll, pitch), velocities and positions over t1_all with
+    `noise` (SPEC §7's nominal noise times a factor)."""
+    rec = Recorder(ctl)
+    run, _ = _fly(rec, dataclasses.replace(load_scenario("t1_all"), noise=parse_noise(noise)))
+    e = np.array(rec.estimates)[:, :12] - run.x
+    return np.array([np.sqrt((e[:, rows] ** 2).mean()) for rows in (slice(3, 5), slice(6, 9), slice(9, 12))])
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_ekf_adapts_to_ten_times_the_noise_and_not_to_the_nominal(controllers, seed):
+    """Scenario: t1_all with ten times SPEC §7's nominal noise on every sensor, then with the
+    nominal noise, the EKF with the default settings (designed for the nominal noise) adapting
+    (max_noise_scale 100) and not (1). Property: at ten times the noise the adapting filter's
+    velocity estimate is better by a tenth or more (measured 0.72-0.83 of the fixed filter's RMS
+    error over seeds 1-3, with every sensor's variance scaled a hundredfold; a filter that left the gyro's
+    alone did worse than the fixed one) and its angles and positions are no worse; at the nominal
+    noise it is within 20 % of the fixed filter on every group (measured 0.99-1.11)."""
+    fixed = NmpcC(load_config(overrides={"nmpc": {"estimator": "ekf", "model": "rigid", "ekf": {"max_noise_scale": 1.0}}}),
+                  "rti", "float", N, handover=False)
+    ten = dict(NOMINAL_NOISE, seed=seed, **{k: 10 * v for k, v in NOMINAL_NOISE.items() if k != "seed"})
+    adapting, held = _estimate_errors(controllers("ekf"), ten), _estimate_errors(fixed, ten)
+    assert adapting[1] <= 0.9 * held[1], (adapting, held)
+    assert np.all(adapting <= 1.05 * held), (adapting, held)
+    nominal = dict(NOMINAL_NOISE, seed=seed)
+    adapting, held = _estimate_errors(controllers("ekf"), nominal), _estimate_errors(fixed, nominal)
+    assert np.all(adapting <= 1.2 * held), (adapting, held)
+
+
 def _safe(u):
     return bool(np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.5))
 
@@ -164,7 +193,9 @@ def test_hostile_measurements_never_give_nan_or_a_command_outside_the_limits(con
 @pytest.mark.parametrize("key, value", [("estimator", "kalman"), ("ekf.rate_sigma", 0.0), ("ekf.position_sigma", -1.0),
                                         ("ekf.input_sigma", float("nan")), ("ekf.disturbance_sigma", "0.1"),
                                         ("ekf.initial_disturbance_sigma", 0.0), ("ekf.gate_sigmas", 1.0),
-                                        ("ekf.reinit_after", 0), ("ekf.reinit_after", 2.5)])
+                                        ("ekf.reinit_after", 0), ("ekf.reinit_after", 2.5),
+                                        ("ekf.noise_forgetting", 0.0), ("ekf.noise_forgetting", 1.5),
+                                        ("ekf.max_noise_scale", 0.5)])
 def test_bad_ekf_settings_are_config_errors_naming_the_key(key, value):
     """A bad [nmpc] estimator or [nmpc.ekf] value (estimator off or on) is a ConfigError naming it."""
     tree = {"nmpc": {}}
