@@ -83,6 +83,9 @@ TARGET = {
     "nmpc": dict(_footprint(25.5, 24.2), N=20, budget=1.68e6, instructions_per_step={"median": 577e3, "max": 1.34e6},
                  iteration_cost={"every_step_at_default_cap_max": 3.9e6},
                  scenarios={"n1_x": {"parity_vs_host_float": {"max_abs_du": 3.6e-7}}}),
+    "nmpc_50": dict(_footprint(40.4, 55.4), config="configs/nmpc_target.toml", N=50, budget=1.68e6,
+                    instructions_per_step={"median": 968e3, "max": 1.58e6}, every_step_at_cap={"max": 1.66e6},
+                    scenarios={"n1_diag": {"parity_vs_host_float": {"max_abs_du": 7.2e-7}}}),
     "linear_active_set_10hz": _active_set("configs/flight_10hz.toml", 94e3, 160e3, 1.42e6, 456, 20.5),
     "linear_active_set_x500": _active_set("configs/x500.toml", 114e3, 310e3, 1.08e6, 953, 24.3),
     "linear_active_set_crazyflie": _active_set("configs/crazyflie.toml", 295e3, 1.38e6, 5.57e6, 736.8, 29.9)}
@@ -130,6 +133,8 @@ ROWS = {
                                           "8.1 / 30 / 44 ms | 6.1 / 23 / 39 ms | 112× |",
     "quadmpc bench --table --parts peers": "| 50 | 402 / 823 / 994 µs | 69 / 152 / 286 µs | 5.8× | 8.1 ms |",
     "quadmpc target --table": "| nmpc | configs/default.toml, N = 20 | 577 k / 1.34 M | 3.9 M | 25.5 kB | 24.2 kB | 3.6e-07 |",
+    "quadmpc target --table --parts nmpc_50": "| nmpc_50 | configs/nmpc_target.toml, N = 50 | 968 k / 1.58 M | 1.66 M | "
+                                              "40.4 kB | 55.4 kB | 7.2e-07 |",
 }
 
 
