@@ -122,16 +122,19 @@ def main(argv=None) -> int:
         except PeerUnavailable as exc:
             loud("PEER TINYMPC FAILED TO RUN: its comparison is NOT in this run", exc)
             result["peers"]["tinympc"] = {"status": "failed", "error": str(exc), "venv": venv_record(envs["tinympc"])}
+    # the NMPC is the default's (configs/osqp.toml changes the linear MPC's QP solver only), under the
+    # default's hash, so that `quadmpc bench --parts nmpc`'s closed loops of it are found
+    nmpc_cfg = load_config()
     if "acados" in parts or "ipopt" in parts:
-        ipopt = ipopt_part(cfg)
+        ipopt = ipopt_part(nmpc_cfg)
         result["ipopt"] = ipopt
         print(f"\nIPOPT closed-loop numbers: {ipopt['source']}")
     if "acados" in parts:
-        ours = nmpc_ours(cfg, NMPC_HORIZONS)
+        ours = nmpc_ours(nmpc_cfg, NMPC_HORIZONS)
         acados = None
         if "acados" in envs:
             try:
-                ar = acados_part(cfg, ours, envs["acados"])
+                ar = acados_part(nmpc_cfg, ours, envs["acados"])
                 acados = ar["horizons"]
                 result["peers"]["acados"] = {k: v for k, v in ar.items() if k != "horizons"}
             except PeerUnavailable as exc:
