@@ -327,7 +327,8 @@ def main(argv=None) -> int:
     p.add_argument("--results", default="results/campaigns", metavar="DIR")
     p.add_argument("--kind", choices=CAMPAIGN_KINDS, help="only the campaigns of this controller kind (c: the flight "
                                                           "profile, c10hz: at 10 Hz, osqp: with OSQP, osqp_host: OSQP "
-                                                          "without a governor, nmpc, mujoco: c against MuJoCo, "
+                                                          "without a governor, nmpc (with mujoco_nmpc), mujoco: c "
+                                                          "against MuJoCo, mujoco_nmpc: the NMPC against it, "
                                                           "crazyflie, x500: the presets)")
     p = verb("plot", cmd_plot, "figures of SIL run directories; --design OUT: the terminal sets")
     p.add_argument("runs", nargs="*", help="run directories (trajectory.csv + metrics.json)")

@@ -16,6 +16,8 @@ from quadmpc.codegen.model import body_inertia
 from quadmpc.codegen.resources import CAMPAIGNS
 from quadmpc.firmware_sim.cli import main
 from quadmpc.firmware_sim.loop.campaign import (
+    CAMPAIGN_KINDS,
+    NOMINAL_ONLY,
     SPEC_CAMPAIGNS,
     CampaignError,
     Success,
@@ -34,14 +36,15 @@ def test_the_campaign_folder_holds_the_spec_campaigns():
     assert sorted(SPEC_CAMPAIGNS) == sorted(p.stem for p in CAMPAIGNS.glob("*.toml"))
     for name in SPEC_CAMPAIGNS:
         c = load_campaign(name)
-        # c, c10hz (the flight profile at 10 Hz), osqp (with OSQP), nmpc, mujoco (c on MuJoCo), or a preset
-        kind = name.rsplit("_", 1)[1]
+        # c, c10hz (the flight profile at 10 Hz), osqp (with OSQP), nmpc, mujoco (c on MuJoCo), mujoco_nmpc
+        # (the NMPC on MuJoCo), or a preset
+        kind = next(k for k in sorted(CAMPAIGN_KINDS, key=len, reverse=True) if name.endswith("_" + k))
         assert c.name == name and c.runs == 1000
-        assert c.controller == ("nmpc" if kind == "nmpc" else "c")
-        assert c.plant == ("mujoco" if kind == "mujoco" else "rigid")
-        if kind in ("mujoco", "crazyflie", "x500"):
+        assert c.controller == ("nmpc" if kind.endswith("nmpc") else "c")
+        assert c.plant == ("mujoco" if kind.startswith("mujoco") else "rigid")
+        if kind in NOMINAL_ONLY:
             assert "nominal" in name
-            assert c.config.hash == load_config("flight" if kind == "mujoco" else kind).hash
+            assert c.config.hash == load_config({"mujoco": "flight", "mujoco_nmpc": "nmpc"}.get(kind, kind)).hash
         # the presets' true bodies also have products of inertia (+-5 %), SPEC §7's campaigns none
         products = c.dispersion.inertia_products
         assert (products == Uniform(-0.05, 0.05)) if kind in ("crazyflie", "x500") else products is None

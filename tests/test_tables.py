@@ -93,7 +93,7 @@ TARGET = {
 RESULTS = {"demo/t1_x/metrics.json": METRICS, "demo_crazyflie/t1_x/metrics.json": METRICS,
            "demo_x500/t1_x/metrics.json": METRICS, "campaigns/t1_nominal_c/summary.json": SUMMARY,
            "campaigns/t1_gust_c10hz/summary.json": SUMMARY, "campaigns/t1_gust_osqp/summary.json": SUMMARY, "campaigns/t1_gust_osqp_host/summary.json": SUMMARY, "campaigns/t1_gust_nmpc/summary.json": SUMMARY,
-           "campaigns/t1_nominal_mujoco/summary.json": SUMMARY, "campaigns/t1_nominal_crazyflie/summary.json": SUMMARY,
+           "campaigns/t1_nominal_mujoco/summary.json": SUMMARY, "campaigns/t1_nominal_mujoco_nmpc/summary.json": SUMMARY, "campaigns/t1_nominal_crazyflie/summary.json": SUMMARY,
            "campaigns/t1_nominal_x500/summary.json": SUMMARY,
            "bench_qp.json": BENCH_QP, "bench_linear.json": BENCH_LINEAR, "bench_nmpc.json": BENCH_NMPC,
            "bench_peers.json": BENCH_PEERS, "bench_osqp.json": BENCH_OSQP, "target.json": TARGET}
@@ -120,6 +120,8 @@ ROWS = {
                                           "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind mujoco": "| t1_nominal_mujoco | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "
                                             "0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
+    "quadmpc campaign-table --kind mujoco_nmpc": "| t1_nominal_mujoco_nmpc | c-float | 1000 | 99.5 % | 0.036 / 0.041 / "
+                                                 "0.043 | 0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind crazyflie": "| t1_nominal_crazyflie | c-float | 1000 | 99.5 % | 0.036 / 0.041 / "
                                                "0.043 | 0.033 / 0.092 / 0.113 | 0.00 % | 0.0 % | 0, 5, 0, 0, 0 |",
     "quadmpc campaign-table --kind x500": "| t1_nominal_x500 | c-float | 1000 | 99.5 % | 0.036 / 0.041 / 0.043 | "

@@ -88,8 +88,8 @@ from tqdm import tqdm
 # without a governor, configs/osqp_host.toml) and the NMPC;
 # and the nominal levels of c flown against MuJoCo (mujoco: the independent engine, where it agrees
 # with the rigid-body plant) and by the presets.
-CAMPAIGN_KINDS = ("c", "c10hz", "osqp", "osqp_host", "nmpc", "mujoco", "crazyflie", "x500")
-NOMINAL_ONLY = ("mujoco", "crazyflie", "x500")    # kinds flown at the nominal levels only (MuJoCo, the presets)
+CAMPAIGN_KINDS = ("c", "c10hz", "osqp", "osqp_host", "nmpc", "mujoco", "mujoco_nmpc", "crazyflie", "x500")
+NOMINAL_ONLY = ("mujoco", "mujoco_nmpc", "crazyflie", "x500")    # flown at the nominal levels only (MuJoCo, the presets)
 SPEC_CAMPAIGNS = tuple(f"{level}_{kind}" for level in (
     "t1_nominal", "p1_nominal", "t1_noise10x", "t1_rate_noise", "t1_delay", "t1_gust", "t1_rotor80",
     "t1_glitch5", "t1_glitch20", "t1_glitch60") for kind in CAMPAIGN_KINDS
