@@ -136,10 +136,10 @@ def test_ekf_adapts_to_ten_times_the_noise_and_not_to_the_nominal(controllers, s
     """Scenario: t1_all with ten times SPEC §7's nominal noise on every sensor, then with the
     nominal noise, the EKF with the default settings (designed for the nominal noise) adapting
     (max_noise_scale 100) and not (1). Property: at ten times the noise the adapting filter's
-    velocity estimate is better by a tenth or more (measured 0.72-0.83 of the fixed filter's RMS
-    error over seeds 1-3, with every sensor's variance scaled a hundredfold; a filter that left the gyro's
-    alone did worse than the fixed one) and its angles and positions are no worse; at the nominal
-    noise it is within 20 % of the fixed filter on every group (measured 0.99-1.11)."""
+    velocity estimate is better by a tenth or more (measured 0.76-0.83 of the fixed filter's RMS
+    error over seeds 1-3; a filter that left the gyro's variance alone did worse than the fixed one)
+    and its angles and positions are no worse; at the nominal noise it is within 20 % of the fixed
+    filter on every group (measured 0.99-1.11)."""
     fixed = NmpcC(load_config(overrides={"nmpc": {"estimator": "ekf", "model": "rigid", "ekf": {"max_noise_scale": 1.0}}}),
                   "rti", "float", N, handover=False)
     ten = dict(NOMINAL_NOISE, seed=seed, **{k: 10 * v for k, v in NOMINAL_NOISE.items() if k != "seed"})

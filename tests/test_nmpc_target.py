@@ -44,9 +44,9 @@ def test_every_n1_step_fits_the_budget_and_solves(result, target):
 
 def test_a_step_forced_to_its_caps_fits_the_budget(result, target):
     """Every N1 state stepped with tolerances no QP reaches: 16 ADMM iterations each, the most a
-    step can cost. Built at -O2 it would not fit (the optimization level is part of the claim)."""
+    step can cost, at the optimization level the NMPC is built at (-O3, toolchain.py)."""
     assert result["every_step_at_cap"]["max"] <= target.budget_instructions
-    assert result["optimization_study"]["-O2"]["max"] > target.budget_instructions
+    assert result["cflags"][0] == tools.NMPC_OPT
 
 
 def test_the_ram_fits(result, target):

@@ -428,7 +428,7 @@ def measure_nmpc_50() -> dict:
         fw = build_firmware(nmpc_source(capped, N), opt=opt)
         study[opt] = dict(stats(counts_at_cap(fw, [capped.nmpc.qp_max_iter] * 4, x, ref)[0]),
                           flash_bytes=footprint(fw, 0)["flash_bytes"])
-    result["every_step_at_cap"] = study[runs["firmware"].cflags[0]]
+    result["every_step_at_cap"] = study[runs["firmware"].cflags[0]]     # cflags[0]: the level it flew at
     result["optimization_study"] = study
     return result
 
