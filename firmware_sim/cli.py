@@ -345,7 +345,7 @@ def main(argv=None) -> int:
                                                         "measuring nothing")
     p = verb("target", cmd_target, "the Cortex-M4F build in QEMU: footprint, instructions, PIL parity "
                                    "(results/target.json)", config=False)
-    p.add_argument("--parts", default="", help="comma-separated subset of linear,linear_osqp,nmpc,"
+    p.add_argument("--parts", default="", help="comma-separated subset of linear,linear_osqp,nmpc,nmpc_50,"
                                                "linear_active_set_10hz (default: all)")
     p.add_argument("--table", action="store_true", help="print the parts' Markdown table from results/target.json, "
                                                         "measuring nothing")
