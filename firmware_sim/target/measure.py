@@ -296,10 +296,9 @@ def nmpc_capped_config(cap: int, rho_updates: int | None = 0, base: str | None =
     return load_config(base, overrides={"nmpc": nmpc})
 
 
-def nmpc_capped_counts(config, N: int, states: np.ndarray, refs: np.ndarray, opt: str | None = None) -> np.ndarray:
-    """Instructions per step (K,) of a capped NMPC variant at horizon N over the given states
-    (opt: the optimization level, None for the NMPC's own)."""
-    fw = build_firmware(nmpc_source(config, N), opt=opt)
+def nmpc_capped_counts(config, N: int, states: np.ndarray, refs: np.ndarray) -> np.ndarray:
+    """Instructions per step (K,) of a capped NMPC variant at horizon N over the given states."""
+    fw = build_firmware(nmpc_source(config, N))
     return counts_at_cap(fw, [config.nmpc.qp_max_iter] * 4, states, refs)[0]
 
 

@@ -32,7 +32,7 @@ CFLAGS = ARCH_FLAGS + ("-ffp-contract=off", "-fsingle-precision-constant", "-ffu
 # in front of the flash's wait states.
 OPT = "-O2"
 # The rti NMPC's products (A'v, B'v, K dx: short unrolled kernels called per stage from the Riccati
-# passes) inline only at -O3: at N = 50 it saves 16 % of a step at its caps for 14 kB more flash
+# passes) inline only at -O3: at N = 50 it saves 17 % of a step at its caps for 14 kB more flash
 # (`quadmpc target --parts nmpc_50`, its optimization_study).
 NMPC_OPT = "-O3"
 OWN_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror")
